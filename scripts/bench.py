@@ -1,0 +1,144 @@
+#!/usr/bin/env python3
+"""Throughput of the raw MJWarp step against `l2r_warp.Simulator.step` for the same model.
+
+Prints one JSON line per figure:
+  raw_mjwarp_step   mujoco_warp.step of the plain model (CUDA graph on GPU)
+  simulator_step    Simulator.step with the fluid kernel (air, or air and a pool with --water)
+                    and the lock kernels on (half the worlds lock four joints), decimation 1
+with physics steps per second over all worlds and, for the simulator, its ratio to the raw
+step measured in the same run.
+
+  python scripts/bench.py --num-envs 4096 16384 --steps 300
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+
+def positive(v: str) -> int:
+  iv = int(v)
+  if iv < 1:
+    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+  return iv
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--num-envs", type=positive, nargs="+", default=[4096])
+  p.add_argument("--steps", type=positive, default=200, help="timed control steps per figure")
+  p.add_argument("--warmup", type=positive, default=3)
+  p.add_argument("--device", default=None, help="default: cuda:0 when available, else cpu")
+  p.add_argument("--integrator", default="RK4", choices=["Euler", "RK4", "implicitfast"])
+  p.add_argument("--timestep", type=float, default=0.004)
+  p.add_argument("--water", action="store_true", help="add a pool the robot stands in")
+  p.add_argument("--only", choices=["raw", "sim"], default=None)
+  p.add_argument("--njmax", type=positive, default=128, help="constraint rows per world (both figures)")
+  p.add_argument("--nconmax", type=positive, default=None, help="contacts per world (both figures)")
+  return p.parse_args(argv)
+
+
+def _sync(device: str):
+  import torch
+  import warp as wp
+
+  if device.startswith("cuda"):
+    wp.synchronize_device(device)
+    torch.cuda.synchronize(device)
+
+
+def bench_raw(xml: str, n: int, args, device: str) -> float:
+  import mujoco
+  import mujoco_warp as mjw
+  import numpy as np
+  import warp as wp
+
+  mjm = mujoco.MjModel.from_xml_string(xml)
+  mjd = mujoco.MjData(mjm)
+  mujoco.mj_forward(mjm, mjd)
+  with wp.ScopedDevice(device):
+    m = mjw.put_model(mjm)
+    d = mjw.put_data(mjm, mjd, nworld=n, nconmax=args.nconmax, njmax=args.njmax)
+    rng = np.random.default_rng(0)
+    d.ctrl.assign(rng.uniform(-1, 1, (n, mjm.nu)).astype(np.float32))
+    graph = None
+    if wp.get_device(device).is_cuda:
+      mjw.step(m, d)
+      with wp.ScopedCapture() as cap:
+        mjw.step(m, d)
+      graph = cap.graph
+    run = (lambda: wp.capture_launch(graph)) if graph is not None else (lambda: mjw.step(m, d))
+    for _ in range(args.warmup):
+      run()
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+      run()
+    _sync(device)
+    rate = n * args.steps / (time.perf_counter() - t0)
+    overflow = int(np.bitwise_or.reduce(d.overflow.numpy()))
+    if overflow & 0xFF:  # buffer overflows (not solver iteration limits)
+      raise RuntimeError(f"raw MJWarp step overflowed (flags {overflow:#x}): raise --njmax / --nconmax")
+    return rate
+
+
+def bench_sim(xml: str, n: int, args, device: str) -> tuple[float, dict]:
+  import torch
+
+  from l2r_warp import Media, Simulator, WaterVolume
+
+  media = Media(water=[WaterVolume(lo=(-50, -50, -1), hi=(50, 50, 0.2))] if args.water else [])
+  sim = Simulator(xml, n, device=device, media=media, check_overflow_every=0, njmax=args.njmax, nconmax=args.nconmax)
+  gen = torch.Generator(device="cpu").manual_seed(0)
+  J = sim.num_locks
+  mask = torch.zeros(n, J, dtype=torch.bool)
+  mask[: n // 2, :4] = True  # half the worlds lock the yaw and pitch of two legs
+  sim.set_configuration(mask, torch.zeros(n, J))
+  sim.action[:] = (torch.rand(n, sim.nu, generator=gen) * 2 - 1).to(sim.action)
+  for _ in range(args.warmup):
+    sim.step()
+  _sync(device)
+  t0 = time.perf_counter()
+  for _ in range(args.steps):
+    sim.step()
+  _sync(device)
+  rate = n * args.steps * sim.decimation / (time.perf_counter() - t0)
+  sim.check_overflow()
+  finite = bool(torch.isfinite(sim.qpos).all())
+  return rate, {"locks": J, "fluid_geoms": sim.fluid_geoms.ngeom_fluid, "finite": finite}
+
+
+def main(argv=None):
+  args = parse_args(argv)
+  from l2r_warp.models import quadruped_xml
+  from l2r_warp.sim import _init_warp, default_device
+
+  _init_warp()
+  device = args.device or default_device()
+  import torch
+
+  card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+  xml = quadruped_xml(timestep=args.timestep, integrator=args.integrator)
+  base = {"model": "quadruped-12-hinge", "integrator": args.integrator, "timestep": args.timestep, "device": card}
+  for n in args.num_envs:
+    raw = None
+    if args.only in (None, "raw"):
+      raw = bench_raw(xml, n, args, device)
+      print(json.dumps({"figure": "raw_mjwarp_step", "num_envs": n, "physics_steps_per_s": round(raw), **base}), flush=True)
+    if args.only in (None, "sim"):
+      rate, extra = bench_sim(xml, n, args, device)
+      row = {"figure": "simulator_step", "num_envs": n, "physics_steps_per_s": round(rate), **base, **extra,
+             "water": args.water}
+      if raw:
+        row["ratio_vs_raw"] = round(rate / raw, 3)
+      print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,25 @@
+import os
+
+# one kernel cache for every test run (first CPU compile of the MJWarp step takes ~1 minute)
+os.environ.setdefault("WARP_CACHE_PATH", os.path.join(os.path.dirname(__file__), "..", ".warp_cache"))
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+
+G = 9.81
+
+
+def free_bodies_xml(bodies: str, integrator: str = "Euler", timestep: float = 0.004, extra: str = "") -> str:
+  """A model of free bodies that collide with nothing (contype = conaffinity = 0)."""
+  return f"""<mujoco>
+  <option timestep="{timestep}" integrator="{integrator}" gravity="0 0 -{G}"/>
+  <default><geom contype="0" conaffinity="0"/></default>
+  <worldbody>{bodies}</worldbody>{extra}
+</mujoco>"""
+
+
+@pytest.fixture
+def device():
+  return "cpu"

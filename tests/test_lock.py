@@ -1,0 +1,134 @@
+"""Joint locks (equality constraints per world) and masked actuation."""
+
+import math
+
+import pytest
+import torch
+
+from l2r_warp import Simulator
+from tests.conftest import free_bodies_xml
+
+# A horizontal arm on a hinge about y, under gravity: the lock carries m g L/2 of torque.
+ARM = """<mujoco>
+  <option timestep="0.004" integrator="Euler"/>
+  <worldbody>
+    <body name="arm">
+      <joint name="hinge" type="hinge" axis="0 1 0" range="-90 90" limited="true"/>
+      <geom type="capsule" fromto="0 0 0 0.5 0 0" size="0.03" mass="2" contype="0" conaffinity="0"/>
+      <body name="tip" pos="0.5 0 0">
+        <joint name="wrist" type="hinge" axis="0 1 0"/>
+        <geom type="sphere" pos="0.1 0 0" size="0.05" mass="0.5" contype="0" conaffinity="0"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator><motor name="m" joint="hinge" gear="10" ctrlrange="-1 1"/></actuator>
+</mujoco>"""
+
+
+@pytest.fixture(scope="module")
+def arm_sim():
+  return Simulator(ARM, 4, device="cpu", lockable=["hinge", "wrist"])
+
+
+def _run(sim, steps, ctrl=None):
+  traj = []
+  for _ in range(steps):
+    if ctrl is not None:
+      sim.action[:] = ctrl
+    sim.step()
+    traj.append(sim.qpos.clone())
+  return torch.stack(traj)
+
+
+def test_lock_holds_under_gravity_and_free_joint_swings(arm_sim):
+  """Gravity pulls the arm down with ~(2*0.25 + 0.5*0.6) * 9.81 = 7.8 N m. Locked at 0.3 rad
+  the hinge stays within 1e-3 rad of 0.3 for 1000 steps; free, it swings through > 1 rad.
+  World 0 locked and world 1 free start from the same state and evolve differently."""
+  sim = arm_sim
+  sim.reset()
+  start = torch.tensor([[0.3, 0.0]] * 4)
+  sim.reset(qpos=start)
+  mask = torch.tensor([[1, 1], [0, 0], [1, 0], [1, 1]], dtype=torch.bool)
+  angles = torch.tensor([[0.3, 0.0]] * 4)
+  sim.set_configuration(mask, angles)
+  traj = _run(sim, 1000)
+  hinge = traj[:, :, 0]
+  assert (hinge[:, 0] - 0.3).abs().max().item() < 1e-3
+  assert (traj[:, 0, 1]).abs().max().item() < 1e-3  # the locked wrist too
+  assert hinge[:, 1].max().item() > 0.3 + 1.0  # the free arm falls (rotation about +y lowers +x)
+  assert (hinge[:, 0] - hinge[:, 1]).abs().max().item() > 1.0
+  # world 2: hinge locked, wrist free: the wrist swings, the hinge holds
+  assert (hinge[:, 2] - 0.3).abs().max().item() < 1e-3
+  assert traj[:, 2, 1].abs().max().item() > 0.5
+  assert torch.equal(sim.lock_mask, mask.float())
+
+
+def test_control_on_locked_joint_does_nothing(arm_sim):
+  """Two worlds locked alike, one with full motor command and one with none: identical
+  trajectories, and the locked actuator's ctrl reads 0. Unlocked, the command moves the arm."""
+  sim = arm_sim
+  sim.reset(qpos=torch.tensor([[0.2, 0.0]] * 4))
+  sim.set_configuration(torch.tensor([[1, 0], [1, 0], [0, 0], [0, 0]]), torch.tensor([[0.2, 0.0]] * 4))
+  cmd = torch.tensor([[1.0], [0.0], [1.0], [0.0]])
+  traj = _run(sim, 200, ctrl=cmd)
+  assert torch.equal(traj[:, 0], traj[:, 1])
+  assert sim.ctrl[0, 0].item() == 0.0 and sim.ctrl[2, 0].item() == 1.0
+  assert (traj[-1, 2, 0] - traj[-1, 3, 0]).abs().item() > 0.1
+
+
+def test_lock_angle_is_clamped_and_unlimited_joint_locks_nearest_turn(arm_sim):
+  sim = arm_sim
+  sim.reset(qpos=torch.tensor([[0.0, 4 * math.pi + 0.1]] * 4))
+  sim.set_configuration(torch.ones(4, 2, dtype=torch.bool), torch.tensor([[3.0, 0.2]] * 4))
+  assert sim.lock_angle[0, 0].item() == pytest.approx(math.pi / 2, abs=1e-6)  # range is +-90 deg
+  # the wrist is unlimited and has turned twice: it locks at 0.2 + 4 pi, not at 0.2
+  assert sim.lock_angle[0, 1].item() == pytest.approx(4 * math.pi + 0.2, abs=1e-5)
+
+
+def test_configuration_for_a_subset_and_reset_keeps_it(arm_sim):
+  sim = arm_sim
+  sim.reset()
+  sim.set_configuration(torch.zeros(4, 2, dtype=torch.bool), torch.zeros(4, 2))
+  sim.set_configuration(torch.tensor([[1, 0]]), torch.tensor([[0.5, 0.0]]), env_ids=[2])
+  assert sim.lock_mask[:, 0].tolist() == [0.0, 0.0, 1.0, 0.0]
+  sim.reset(env_ids=[2])
+  assert sim.lock_mask[2, 0].item() == 1.0 and bool(sim.eq_active[2, 0])
+  traj = _run(sim, 100)
+  # pulled from 0 to 0.5 by the constraint (time constant 2 dt), then held
+  assert (traj[0, 2, 0] - 0.5).abs().item() > 0.2
+  assert (traj[60:, 2, 0] - 0.5).abs().max().item() < 3e-3
+
+
+def test_bad_configuration_input(arm_sim):
+  sim = arm_sim
+  with pytest.raises(ValueError, match=r"mask must have shape \(4, 2\)"):
+    sim.set_configuration(torch.zeros(4, 3), torch.zeros(4, 2))
+  with pytest.raises(ValueError, match="angles must be finite.*'wrist'"):
+    sim.set_configuration(torch.zeros(4, 2), torch.tensor([[0.0, float("nan")]] * 4))
+  with pytest.raises(ValueError, match="env_ids must lie in"):
+    sim.set_configuration(torch.zeros(1, 2), torch.zeros(1, 2), env_ids=[7])
+  with pytest.raises(ValueError, match=r"action must have shape"):
+    sim.step(torch.zeros(3, 1))
+  with pytest.raises(ValueError, match="not in the model"):
+    Simulator(ARM, 1, device="cpu", lockable=["elbow"])
+  with pytest.raises(ValueError, match="num_envs"):
+    Simulator(ARM, 0, device="cpu")
+  with pytest.raises(ValueError, match="not hinge or slide"):
+    Simulator(free_bodies_xml('<body><freejoint name="f"/><geom type="sphere" size="0.1"/></body>'), 1,
+              device="cpu", lockable=["f"])
+
+
+def test_same_seed_same_trajectory():
+  """Deterministic on CPU: the same seeded random actions give bit-identical trajectories."""
+  def rollout(seed):
+    sim = Simulator(ARM, 2, device="cpu")
+    gen = torch.Generator().manual_seed(seed)
+    sim.reset(qpos=torch.rand(2, 2, generator=gen) - 0.5)
+    traj = []
+    for _ in range(100):
+      sim.step(torch.rand(2, 1, generator=gen) * 2 - 1)
+      traj.append(sim.qpos.clone())
+    return torch.stack(traj)
+  a, b, c = rollout(3), rollout(3), rollout(4)
+  assert torch.equal(a, b)
+  assert not torch.equal(a, c)

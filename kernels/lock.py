@@ -7,8 +7,8 @@ into the joint's range; for an unlimited hinge (wheel, rotor hub) the lock engag
 angle equivalent to `a` modulo 2 pi that is nearest the joint's current position, so a wheel
 that has turned many times is not wound back.
 
-`ctrl_kernel` writes MJWarp's `ctrl` from the policy's action, zeroing the actuators of locked
-joints; while a world is in a configuration transition (kernels/transition.py) the actuators of
+`ctrl_kernel` writes MJWarp's `ctrl` from the policy's action (clipped to the control range),
+zeroing the actuators of locked joints and limiting power-limited ones to |tau w| <= P; while a world is in a configuration transition (kernels/transition.py) the actuators of
 lockable joints get the PD transition command instead and the other actuators get zero.
 """
 
@@ -70,6 +70,8 @@ def ctrl_kernel(
   act_gear: wp.array[float],
   act_ctrlrange: wp.array[wp.vec2],
   act_position: wp.array[int],
+  act_dadr: wp.array[int],
+  act_power: wp.array[float],
   # Locks:
   lk_qadr: wp.array[int],
   lk_dadr: wp.array[int],
@@ -102,10 +104,15 @@ def ctrl_kernel(
     tau = kp[j] * (target - q) - kd[j] * qd
     ctrl_out[worldid, a] = wp.clamp(tau / act_gear[a], rng[0], rng[1])
     return
-  u = action_in[worldid, a]
+  u = wp.clamp(action_in[worldid, a], rng[0], rng[1])
   if j >= 0:
     if lock_mask_in[worldid, j] > 0.5:
       u = 0.0
+  power = act_power[a]
+  if power < 1.0e30:  # |gear * u * w| <= power
+    w = wp.abs(qvel_in[worldid, act_dadr[a]]) * wp.abs(act_gear[a])
+    if w * wp.abs(u) > power:
+      u = wp.sign(u) * power / w
   ctrl_out[worldid, a] = u
 
 
@@ -125,7 +132,7 @@ def launch_ctrl(sim):
     ctrl_kernel,
     dim=(sim.num_envs, sim.nu),
     inputs=[
-      act["lock"], act["gear"], act["ctrlrange"], act["position"], lk["qadr"], lk["dadr"],
+      act["lock"], act["gear"], act["ctrlrange"], act["position"], act["dadr"], act["power"], lk["qadr"], lk["dadr"],
       lk["kp"], lk["kd"], sim._trans_active, sim._trans_target,
       sim._action, sim._lock_mask, sim.d.qpos, sim.d.qvel,
     ],

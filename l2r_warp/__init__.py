@@ -12,3 +12,10 @@ __all__ = [
   "TransitionConfig",
   "default_device",
 ]
+
+
+def make_env(*args, **kwargs):
+  """See l2r_warp.env.make_env (imported lazily: it pulls in rsl-rl and the task registry)."""
+  from l2r_warp.env import make_env as _make_env
+
+  return _make_env(*args, **kwargs)

@@ -108,6 +108,8 @@ class Simulator:
     transition: `TransitionConfig` of the PD transition controller.
     lock_solref: solref of the lock constraints (default: (2 timestep, 1), the stiffest that
       MuJoCo integrates stably).
+    power_limits: joint name -> W: the control of that joint's actuators is limited so that
+      |torque * joint velocity| <= the limit.
     nconmax, njmax, naconmax: MJWarp buffer sizes (defaults: MJWarp's guess; njmax adds one
       row per lockable joint).
     check_overflow_every: check MJWarp's overflow flags every this many control steps (one
@@ -128,6 +130,7 @@ class Simulator:
     fluid_groups: Sequence[int] | None = None,
     transition: TransitionConfig | None = None,
     lock_solref: Sequence[float] | None = None,
+    power_limits: Mapping[str, float] | None = None,
     nconmax: int | None = None,
     njmax: int | None = None,
     naconmax: int | None = None,
@@ -179,7 +182,7 @@ class Simulator:
         raise ValueError("media need MJWarp's passive callback, which is skipped when both the spring and damper flags are disabled")
 
     self.nu = mjm.nu
-    self._host_tables(mjm)
+    self._host_tables(mjm, power_limits or {})
 
     with wp.ScopedDevice(self.wp_device):
       self.m = mjw.put_model(mjm, batch_sizes={"eq_data": self.num_envs})
@@ -218,7 +221,7 @@ class Simulator:
       raise ValueError(f"lockable lists a joint twice: {lockable}")
     return lockable
 
-  def _host_tables(self, mjm: mujoco.MjModel):
+  def _host_tables(self, mjm: mujoco.MjModel, power_limits: Mapping[str, float]):
     J = self.num_locks
     jid = [mjm.joint(n).id for n in self.lockable]
     eq_names = [mjm.equality(i).name for i in range(mjm.neq)]
@@ -246,6 +249,21 @@ class Simulator:
     crange = np.array(mjm.actuator_ctrlrange, np.float32).reshape(mjm.nu, 2)
     crange[np.asarray(mjm.actuator_ctrllimited, bool) == 0] = (-np.inf, np.inf)
     self.act_ctrlrange = crange
+    self.act_dadr = np.zeros(mjm.nu, np.int32)
+    self.act_power = np.full(mjm.nu, np.inf, np.float32)
+    joint_names = [mjm.joint(i).name for i in range(mjm.njnt)]
+    unknown = sorted(set(power_limits) - set(joint_names))
+    if unknown:
+      raise ValueError(f"power_limits name unknown joints {unknown}")
+    for a in range(mjm.nu):
+      if mjm.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
+        jnt = int(mjm.actuator_trnid[a, 0])
+        self.act_dadr[a] = mjm.jnt_dofadr[jnt]
+        limit = power_limits.get(joint_names[jnt])
+        if limit is not None:
+          if not (limit > 0 and math.isfinite(limit)):
+            raise ValueError(f"power limit of {joint_names[jnt]} must be finite and > 0, got {limit}")
+          self.act_power[a] = limit
     self.act_position = np.array(
       [int(mjm.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE) for a in range(mjm.nu)], np.int32
     )
@@ -271,6 +289,8 @@ class Simulator:
       "gear": wp.array(pad(self.act_gear, 1, np.float32), dtype=f32),
       "ctrlrange": wp.array(pad(self.act_ctrlrange, (1, 2), np.float32), dtype=wp.vec2),
       "position": wp.array(pad(self.act_position, 1, np.int32), dtype=int),
+      "dadr": wp.array(pad(self.act_dadr, 1, np.int32), dtype=int),
+      "power": wp.array(pad(self.act_power, 1, np.float32), dtype=f32),
     }
     self._action = wp.zeros((N, nu), dtype=f32)
     self._lock_mask = wp.zeros((N, J), dtype=f32)
@@ -421,31 +441,57 @@ class Simulator:
     if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_envs):
       raise ValueError(f"env_ids must lie in [0, {self.num_envs}), got min {int(ids.min())} max {int(ids.max())}")
 
-  def reset(self, env_ids=None, qpos: torch.Tensor | None = None, qvel: torch.Tensor | None = None, validate: bool = True):
-    """Reset worlds to the model's initial state (or to the given qpos/qvel [len(env_ids), nq/nv]);
-    their configurations are re-applied, transitions cancelled, kinematics recomputed."""
-    ids = self._env_ids(env_ids)
+  def reset(self, env_ids=None, qpos: torch.Tensor | None = None, qvel: torch.Tensor | None = None,
+            validate: bool = True, mask: torch.Tensor | None = None):
+    """Reset worlds to the model's initial state, or to qpos/qvel: [len(env_ids), nq/nv] rows
+    for `env_ids`, or, with a bool `mask` [N] instead of ids, full [N, nq/nv] tensors of which
+    the masked rows are used (no host synchronisation: for resets inside a training step).
+    Configurations are re-applied, transitions cancelled, kinematics recomputed."""
+    if mask is not None:
+      if env_ids is not None:
+        raise ValueError("give env_ids or mask, not both")
+      sel = mask.to(device=self.torch_device, dtype=torch.bool).reshape(-1)
+      rows = None
+      if validate and sel.shape != (self.num_envs,):
+        raise ValueError(f"mask must have shape ({self.num_envs},), got {tuple(mask.shape)}")
+    else:
+      rows = self._env_ids(env_ids)
+      if validate:
+        self._check_ids(rows)
+      sel = None
+    count = self.num_envs if rows is None else rows.numel()
     if validate:
-      self._check_ids(ids)
       for name, val, n in (("qpos", qpos, self.mjm.nq), ("qvel", qvel, self.mjm.nv)):
         if val is not None:
-          if tuple(val.shape) != (ids.numel(), n):
-            raise ValueError(f"{name} must have shape ({ids.numel()}, {n}), got {tuple(val.shape)}")
+          if tuple(val.shape) != (count, n):
+            raise ValueError(f"{name} must have shape ({count}, {n}), got {tuple(val.shape)}")
           if not bool(torch.isfinite(val).all()):
             raise ValueError(f"{name} contains NaN or inf")
     with self._scoped():
-      self._reset_mask_t.zero_()
-      self._reset_mask_t[ids] = True
+      if sel is None:
+        self._reset_mask_t.zero_()
+        self._reset_mask_t[rows] = True
+      else:
+        self._reset_mask_t.copy_(sel)
+      sel = self._reset_mask_t
       mjw.reset_data(self.m, self.d, reset=self._reset_mask)
-      if qpos is not None:
-        self.qpos[ids] = qpos.to(self.qpos)
-      if qvel is not None:
-        self.qvel[ids] = qvel.to(self.qvel)
-      self.xfrc_extra[ids] = 0.0
+      if rows is None:
+        col = sel[:, None]
+        if qpos is not None:
+          self.qpos.copy_(torch.where(col, qpos.to(self.qpos), self.qpos))
+        if qvel is not None:
+          self.qvel.copy_(torch.where(col, qvel.to(self.qvel), self.qvel))
+        self.xfrc_extra.mul_(~sel[:, None, None])
+      else:
+        if qpos is not None:
+          self.qpos[rows] = qpos.to(self.qpos)
+        if qvel is not None:
+          self.qvel[rows] = qvel.to(self.qvel)
+        self.xfrc_extra[rows] = 0.0
       if self.num_locks:
-        self._world_sel_t.copy_(self._reset_mask_t)
-        self._cfg_mask_t[ids] = self._lock_mask_full()[ids]
-        self._cfg_angle_t[ids] = self._lock_angle_full()[ids]
+        self._world_sel_t.copy_(sel)
+        self._cfg_mask_t.copy_(self._lock_mask_full())
+        self._cfg_angle_t.copy_(self._lock_angle_full())
         launch_apply_lock(self, self._world_sel, self._cfg_mask, self._cfg_angle)
       self.forward()
 

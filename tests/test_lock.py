@@ -132,3 +132,19 @@ def test_same_seed_same_trajectory():
   a, b, c = rollout(3), rollout(3), rollout(4)
   assert torch.equal(a, b)
   assert not torch.equal(a, c)
+
+
+def test_power_limit_caps_torque_times_speed():
+  """A wheel motor (gear 10) limited to 5 W: spinning at 10 rad/s with full command it may
+  apply only 5 / 10 = 0.5 N m, i.e. ctrl = 0.05; at rest the full command passes."""
+  xml = """<mujoco><option timestep="0.002" integrator="Euler" gravity="0 0 0"/>
+    <worldbody><body><joint name="w" type="hinge" axis="0 0 1"/>
+      <geom type="cylinder" size="0.1 0.02" mass="1" contype="0" conaffinity="0"/></body></worldbody>
+    <actuator><motor joint="w" gear="10" ctrlrange="-1 1"/></actuator></mujoco>"""
+  sim = Simulator(xml, 2, device="cpu", power_limits={"w": 5.0})
+  sim.reset(qvel=torch.tensor([[10.0], [0.0]]))
+  sim.step(torch.ones(2, 1))
+  assert sim.ctrl[0, 0].item() == pytest.approx(0.05, rel=1e-4)
+  assert sim.ctrl[1, 0].item() == 1.0
+  with pytest.raises(ValueError, match="power_limits name unknown joints"):
+    Simulator(xml, 1, device="cpu", power_limits={"x": 5.0})

@@ -1,0 +1,295 @@
+"""`ReconfigEnv`: a task as an rsl-rl 5.5 VecEnv over the batched simulator.
+
+Observation groups (TensorDict): `task` (o_t, terrain ahead), `design` (o_d, lock mask and
+angles), `state` (o_s, proprioception). Everything is computed with torch ops on the
+simulator's zero-copy views: no host synchronisation in `step()`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from l2r_warp.media import Media
+from l2r_warp.robot import add_robot
+from l2r_warp.sim import Simulator, default_device
+from l2r_warp.task import TaskSpec
+
+_INTEGRATORS = {
+  "Euler": mujoco.mjtIntegrator.mjINT_EULER,
+  "RK4": mujoco.mjtIntegrator.mjINT_RK4,
+  "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+  "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+}
+
+
+def _quat_rotate_inv(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+  """Rotate world vectors v into the frame of quaternions q (w, x, y, z)."""
+  w, xyz = q[:, :1], q[:, 1:]
+  t = 2.0 * torch.cross(xyz, v, dim=-1)
+  return v - w * t + torch.cross(xyz, t, dim=-1)
+
+
+def build_spec(task: TaskSpec) -> tuple[mujoco.MjSpec, dict, Media | None]:
+  spec = mujoco.MjSpec()
+  spec.modelname = task.id
+  spec.compiler.degree = False
+  spec.option.timestep = task.sim.timestep
+  if task.sim.integrator not in _INTEGRATORS:
+    raise ValueError(f"task {task.id}: integrator must be one of {sorted(_INTEGRATORS)}, got {task.sim.integrator!r}")
+  spec.option.integrator = _INTEGRATORS[task.sim.integrator]
+  spec.option.gravity = [0.0, 0.0, -task.sim.gravity]
+  task.map.add_to(spec)
+  starts = task.map.segment_starts()
+  x0, z0 = task.map.x_start, starts[0][1]
+  fluid = add_robot(spec, task.robot, pos=(x0, 0.0, z0 + task.robot.start_height))
+  water = task.map.water()
+  media = None
+  if task.sim.air is not None or water:
+    rho, mu = task.sim.air if task.sim.air is not None else (0.0, 0.0)
+    media = Media(air_density=rho, air_viscosity=mu, water=water)
+  spec.worldbody.add_light(pos=[0, 0, 30], dir=[0, 0, -1])
+  return spec, fluid, media
+
+
+class ReconfigEnv(VecEnv):
+  def __init__(self, task: TaskSpec, num_envs: int, device: str | None = None, seed: int = 0, subtask: int | None = None):
+    if subtask is not None and not (0 <= subtask < len(task.subtasks)):
+      raise ValueError(f"task {task.id}: subtask must be in [0, {len(task.subtasks)}), got {subtask}")
+    self.task = task
+    self.cfg = task
+    self.device = device or default_device()
+    self.num_envs = int(num_envs)
+    spec, fluid, media = build_spec(task)
+    self.sim = Simulator(
+      spec, self.num_envs, device=self.device, media=media, lockable=task.robot.lockable,
+      decimation=task.sim.decimation, fluid_coeffs=fluid or None, power_limits=task.robot.power_limits,
+      njmax=task.sim.njmax, nconmax=task.sim.nconmax,
+    )
+    sim = self.sim
+    dev = sim.torch_device
+    self.num_actions = sim.nu
+    self.max_episode_length = task.max_episode_length
+    self.dt = task.sim.timestep * task.sim.decimation
+    self.subtask = subtask
+    self.gen = torch.Generator(device=dev).manual_seed(seed)
+
+    prof = task.map.profiles()
+    self._px0, self._pdx = float(prof["x0"]), float(prof["dx"])
+    self._ground = torch.as_tensor(prof["ground"], device=dev)
+    self._ceiling = torch.as_tensor(prof["ceiling"], device=dev)
+    self._surface = torch.as_tensor(prof["surface"], device=dev)
+    self.L_map = task.map.L_map
+    self.x_map_start = task.map.x_start
+    seg = task.map.segment_starts()
+    self._subtask_x = torch.tensor(
+      [st.x if st.x is not None else seg[st.segment][0] + st.offset for st in task.subtasks], device=dev
+    )
+    names = [sim.mjm.geom(i).name for i in range(sim.mjm.ngeom)]
+    self._bad_geom = torch.tensor([n.startswith(("ceil/", "wall/")) for n in names], device=dev)
+    o = task.obs
+    self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
+    self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
+    self._hinge_v = torch.arange(6, sim.mjm.nv, device=dev)
+    self._qpos0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32)
+    self._act_dof = torch.as_tensor(sim.act_dadr, device=dev, dtype=torch.long)
+    self._act_gear = torch.as_tensor(sim.act_gear, device=dev)
+
+    N = self.num_envs
+    self.episode_length_buf = torch.zeros(N, dtype=torch.long, device=dev)
+    self.subtask_buf = torch.zeros(N, dtype=torch.long, device=dev)
+    self.start_x = torch.zeros(N, device=dev)
+    self._last_x = torch.zeros(N, device=dev)
+    self._last_z = torch.zeros(N, device=dev)
+    self._target_yaw = torch.zeros(N, device=dev)
+    self.nonfinite_resets = torch.zeros((), dtype=torch.long, device=dev)
+    self.reset()
+
+  # ------------------------------------------------------------------ terrain lookups
+  def _profile(self, table: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    idx = ((x - self._px0) / self._pdx).round().long().clamp(0, table.numel() - 1)
+    return table[idx]
+
+  def ground(self, x):
+    return self._profile(self._ground, x)
+
+  def ceiling(self, x):
+    return self._profile(self._ceiling, x)
+
+  def surface(self, x):
+    return self._profile(self._surface, x)
+
+  # ------------------------------------------------------------------ resets
+  def reset(self):
+    self.reset_idx(torch.arange(self.num_envs, device=self.sim.torch_device))
+    return self.get_observations(), {}
+
+  def _start_states(self, n: int):
+    dev = self.sim.torch_device
+    t = self.task
+    if self.subtask is None:
+      sub = torch.zeros(n, dtype=torch.long, device=dev)
+    else:
+      sub = torch.full((n,), self.subtask, dtype=torch.long, device=dev)
+    x = self._subtask_x[sub]
+    y = (torch.rand(n, generator=self.gen, device=dev) * 2 - 1) * t.start_y
+    yaw = (torch.rand(n, generator=self.gen, device=dev) * 2 - 1) * t.start_yaw
+    z = self.ground(x) + t.robot.start_height
+    qpos = self._qpos0.expand(n, -1).clone()
+    qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z
+    qpos[:, 3], qpos[:, 6] = torch.cos(yaw / 2), torch.sin(yaw / 2)
+    qpos[:, 4:6] = 0.0
+    qvel = torch.zeros(n, self.sim.mjm.nv, device=dev)
+    return sub, qpos, qvel
+
+  def reset_idx(self, ids: torch.Tensor):
+    """Reset the worlds `ids` to their sub-task's start (host-side ids; see _reset_mask)."""
+    mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.sim.torch_device)
+    mask[ids] = True
+    self._reset_mask(mask)
+
+  def _reset_mask(self, mask: torch.Tensor):
+    """Reset the masked worlds; no host synchronisation (used inside step())."""
+    sub, qpos, qvel = self._start_states(self.num_envs)
+    self.sim.reset(qpos=qpos, qvel=qvel, validate=False, mask=mask)
+    m = mask
+    self.subtask_buf.copy_(torch.where(m, sub, self.subtask_buf))
+    self.start_x.copy_(torch.where(m, qpos[:, 0], self.start_x))
+    self._last_x.copy_(torch.where(m, qpos[:, 0], self._last_x))
+    self._last_z.copy_(torch.where(m, qpos[:, 2], self._last_z))
+    self._target_yaw.masked_fill_(m, 0.0)
+    self.episode_length_buf.masked_fill_(m, 0)
+
+  def set_configuration(self, mask, angles, env_ids=None, validate: bool = True):
+    self.sim.set_configuration(mask, angles, env_ids, validate=validate)
+
+  def configuration_tensors(self, config) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mask [J] bool, angles [J]) of a `Configuration` in the lockable order."""
+    names = self.sim.lockable
+    mask = torch.tensor([n in config.locks for n in names], device=self.sim.torch_device)
+    angles = torch.tensor([float(config.locks.get(n, 0.0)) for n in names], device=self.sim.torch_device)
+    return mask, angles
+
+  def set_expert_configuration(self, subtask: int | None = None, env_ids=None):
+    st = self.task.subtasks[subtask if subtask is not None else (self.subtask or 0)]
+    mask, angles = self.configuration_tensors(st.expert)
+    n = self.num_envs if env_ids is None else len(env_ids)
+    self.sim.set_configuration(mask.expand(n, -1), angles.expand(n, -1), env_ids)
+
+  # ------------------------------------------------------------------ observations
+  def get_observations(self) -> TensorDict:
+    sim = self.sim
+    qpos, qvel = sim.qpos, sim.qvel
+    pos, quat = qpos[:, :3], qpos[:, 3:7]
+    o = self.task.obs
+    xs = pos[:, :1] + self._obs_offsets[None, :]
+    z = pos[:, 2:3]
+    terrain = torch.cat(
+      [self.ground(xs) - z, self.ceiling(xs) - z, self.surface(xs) - z], dim=1
+    ).clamp(-o.clip, o.clip)
+    lin = _quat_rotate_inv(quat, qvel[:, :3])
+    height = pos[:, 2] - self.ground(pos[:, 0])
+    state = torch.cat([height[:, None], quat, lin, qvel[:, 3:6], qpos[:, self._hinge_q], qvel[:, self._hinge_v]], dim=1)
+    design = torch.cat([sim.lock_mask, sim.lock_angle], dim=1)
+    return TensorDict({"task": terrain, "design": design, "state": state}, batch_size=[self.num_envs], device=sim.torch_device)
+
+  # ------------------------------------------------------------------ step
+  def _contact_flags(self) -> torch.Tensor:
+    d = self.sim.d
+    import warp as wp
+
+    geom = wp.to_torch(d.contact.geom).long()
+    world = wp.to_torch(d.contact.worldid).long()
+    valid = torch.arange(geom.shape[0], device=geom.device) < wp.to_torch(d.nacon)[0]
+    hit = valid & (self._bad_geom[geom[:, 0].clamp(min=0)] | self._bad_geom[geom[:, 1].clamp(min=0)])
+    flags = torch.zeros(self.num_envs, device=geom.device)
+    flags.index_add_(0, world.clamp(0, self.num_envs - 1), hit.float())
+    return flags > 0
+
+  def step(self, actions: torch.Tensor):
+    sim, t = self.sim, self.task
+    sim.step(actions.clamp(-1.0, 1.0))
+    self.episode_length_buf += 1
+    qpos, qvel = sim.qpos, sim.qvel
+    x, y, z = qpos[:, 0], qpos[:, 1], qpos[:, 2]
+    finite = torch.isfinite(qpos).all(dim=1) & torch.isfinite(qvel).all(dim=1)
+    x = torch.where(finite, x, self._last_x)
+    z = torch.where(finite, z, self._last_z)
+
+    # reward
+    r = t.reward
+    vx = (x - self._last_x) / self.dt
+    vz = (z - self._last_z) / self.dt
+    forward = r.forward * vx
+    rew = forward
+    if r.updown:
+      ground_x, ceil_x = self.ground(x), self.ceiling(x)
+      ahead = x + r.updown_lookahead
+      covered = (ceil_x - ground_x < r.updown_threshold) | (ground_x > r.updown_threshold)
+      descend = self.ceiling(ahead) - self.ground(ahead) < r.updown_threshold
+      climb = self.ground(ahead) > z + r.updown_threshold
+      up = torch.where(covered, torch.zeros_like(vz), torch.where(descend, -vz, vz)) * r.updown
+      fwd = torch.where(~covered & (descend | climb), torch.zeros_like(forward), forward)
+      rew = fwd + up
+    if r.heading:
+      quat = qpos[:, 3:7]
+      yaw = torch.atan2(2 * (quat[:, 0] * quat[:, 3] + quat[:, 1] * quat[:, 2]), 1 - 2 * (quat[:, 2] ** 2 + quat[:, 3] ** 2))
+      rew = rew - r.heading * (yaw - self._target_yaw).abs()
+    if r.energy:
+      power = (sim.ctrl * self._act_gear * qvel[:, self._act_dof]).abs().sum(dim=1)
+      rew = rew - r.energy * power
+
+    # terminations
+    tm = t.termination
+    quat = qpos[:, 3:7]
+    up_z = 1 - 2 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)  # z of the base's up axis
+    tilt = torch.acos(up_z.clamp(-1, 1))
+    height = z - self.ground(x)
+    term = (tilt > tm.max_tilt) | (height < tm.min_height) | ~finite
+    if tm.max_height is not None:
+      term |= height > tm.max_height
+    if tm.max_lateral is not None:
+      term |= y.abs() > tm.max_lateral
+    term |= z > self.ceiling(x)
+    if tm.contact:
+      term |= self._contact_flags()
+    time_out = self.episode_length_buf >= self.max_episode_length
+    rew = torch.where(term, rew - r.crash_penalty, rew)
+    rew = torch.where(finite, rew, torch.full_like(rew, -r.crash_penalty))
+    dones = term | time_out
+
+    S = (x - self.x_map_start) / self.L_map
+    nonfinite = (~finite).sum()
+    self.nonfinite_resets += nonfinite
+    done_f = dones.float()
+    n_done = done_f.sum().clamp(min=1)
+    extras = {
+      "time_outs": time_out & ~term,
+      "log": {
+        "/S": S.mean(),
+        "/S_episode_end": (S * done_f).sum() / n_done,
+        "/crashes": (term & finite).float().sum(),
+        "/nonfinite_resets": nonfinite.float(),
+      },
+      "S": S,
+    }
+    self._last_x.copy_(x)
+    self._last_z.copy_(z)
+    self._reset_mask(dones)
+    return self.get_observations(), rew, dones.long(), extras
+
+
+def make_env(task: str | TaskSpec, num_envs: int, device: str | None = None, seed: int = 0,
+             subtask: int | None = None) -> ReconfigEnv:
+  """Builds a registered task (by id) or a TaskSpec as a ReconfigEnv."""
+  if isinstance(task, str):
+    from tasks import get_task
+
+    task = get_task(task)
+  if not isinstance(num_envs, int) or num_envs < 1:
+    raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+  return ReconfigEnv(task, num_envs, device=device, seed=seed, subtask=subtask)

@@ -1,0 +1,125 @@
+"""Task declarations: a robot, a map, sub-tasks, expert configurations and the paper's
+parameters (Tab. 4 simulation, Tab. 6 training). Pure data; `l2r_warp.env` builds them."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Mapping, Sequence
+
+from l2r_warp.robot import Robot
+from l2r_warp.terrain import Map
+
+
+@dataclasses.dataclass(frozen=True)
+class SimParams:
+  """Paper Tab. 4. `air`: air density and viscosity, or None for no fluid at all (the
+  paper's N/A); water comes from the map's pools, with the map's density and viscosity."""
+
+  timestep: float = 0.004
+  integrator: str = "RK4"
+  decimation: int = 10
+  gravity: float = 9.81
+  air: tuple[float, float] | None = (1.225, 1.5e-5)
+  njmax: int | None = None
+  nconmax: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainParams:
+  """Paper Tab. 6 (eps-greedy decays linearly from eps_start to eps_end)."""
+
+  learning_rate: float = 3e-4
+  entropy_coef: float = 0.02
+  eps_start: float = 0.05
+  eps_end: float = 0.01
+  stage_opt_start_steps: int = 30_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardParams:
+  """r = forward * dx/dt + updown-term - heading * |yaw error| - energy * |work| / dt;
+  minus crash_penalty on a terminal (non-timeout) step.
+
+  The up/down term of mountain tasks (TASKS.md Sec. 1): updown * dz/dt, gated on the terrain
+  at x and x + lookahead: none in a tunnel or on top (ceiling(x) < threshold above ground,
+  or ground(x) > threshold); negated with no forward term if a ceiling lies ahead (descend);
+  no forward term while the ground ahead is more than threshold above the robot (climb)."""
+
+  forward: float = 1.0
+  updown: float = 0.0
+  updown_lookahead: float = 25.0
+  updown_threshold: float = 5.0
+  heading: float = 0.0
+  energy: float = 0.0
+  crash_penalty: float = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class TerminationParams:
+  max_tilt: float = 1.2 * math.pi / 2  # rad between the base's up axis and the world's
+  min_height: float = -1.0  # base z - ground(x) below this ends the episode
+  max_height: float | None = None  # base z - ground(x) above this ends it (None: no bound)
+  contact: bool = True  # touching a ceil/* or wall/* geom ends it
+  max_lateral: float | None = None  # |y| above this ends it
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsParams:
+  """The terrain profile o_t: ground, ceiling and water surface at `count` points spaced
+  `spacing` from x - behind, relative to the base height."""
+
+  spacing: float = 1.0
+  count: int = 25
+  behind: float = 5.0
+  clip: float = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Configuration:
+  """A configuration by joint name: locked joints and their angles; others are free."""
+
+  name: str
+  locks: Mapping[str, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class SubTask:
+  """A sub-task starts on its sub-terrain: at `x` (default: where map segment `segment`
+  begins, plus `offset`), with the domain expert's configuration for it."""
+
+  name: str
+  expert: Configuration
+  segment: int = 0
+  offset: float = 0.0
+  x: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+  id: str
+  robot: Robot
+  map: Map
+  subtasks: Sequence[SubTask]
+  horizon: float  # seconds
+  sim: SimParams = SimParams()
+  train: TrainParams = TrainParams()
+  reward: RewardParams = RewardParams()
+  termination: TerminationParams = TerminationParams()
+  obs: ObsParams = ObsParams()
+  start_y: float = 0.0  # start y ~ U(-start_y, start_y)
+  start_yaw: float = 0.0  # start yaw ~ U(-start_yaw, start_yaw) (rad)
+  notes: str = ""
+
+  def __post_init__(self):
+    if not self.subtasks:
+      raise ValueError(f"task {self.id}: needs at least one sub-task")
+    names = set(self.robot.lockable)
+    for st in self.subtasks:
+      bad = sorted(set(st.expert.locks) - names)
+      if bad:
+        raise ValueError(f"task {self.id}: expert configuration {st.expert.name} locks unknown joints {bad}")
+
+  @property
+  def max_episode_length(self) -> int:
+    return int(round(self.horizon / (self.sim.timestep * self.sim.decimation)))

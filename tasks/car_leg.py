@@ -1,0 +1,83 @@
+"""Car-leg: a torso with four sprawled legs ending in wheels (TASKS.md Sec. 3-4).
+
+Robot: torso capsule 1 m along x (r 0.08); legs at x = +-0.5 pointing +-y: hip pitch (about y),
+hip roll (about x), thigh 0.4 m, knee (about x), shin 0.4 m, steer (about z; about x for the
+narrow-lane variant), wheel spin (about y, unlimited) with a tire (cylinder r 0.2, 0.1 wide,
+friction 1.5) at |y| = 0.8. J = 20 hinges, 20 motors (gear 300, power limit 1000 W; 500 W for
+narrow). Density 1000, contact solref (0.02, 2), no fluid (Tab. 4: N/A).
+
+Stairs map (our design of TASKS' inconsistent source, whose observed stairs were random but
+simulated ones fixed): 100 m of plane, 30 steps (tread 0.5, rise 0.4), a 60 m landing, 28 more
+steps; the last flight repeats beyond L_map. Observed and simulated stairs are the same.
+"""
+
+from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
+from l2r_warp.task import Configuration, SimParams, SubTask, TaskSpec, TerminationParams, TrainParams
+from l2r_warp.terrain import Map, NarrowLane, Plane, Stairs
+
+TIRE_R = 0.2
+
+
+def robot(limb_range: float = 45.0, steer_axis=(0.0, 0.0, 1.0), power: float = 1000.0) -> Robot:
+  lim = (deg(-limb_range), deg(limb_range))
+  legs = []
+  acts = []
+  for name, hx, side in (("fl", 0.5, 1), ("fr", 0.5, -1), ("rl", -0.5, 1), ("rr", -0.5, -1)):
+    tire = Geom("cylinder", size=(TIRE_R, 0.05), euler=(deg(90), 0, 0), friction=(1.5, 0.15, 0.03), mass=3.0, name=f"{name}/tire")
+    wheel = Body(f"{name}/wheel", geoms=[tire], joints=[Joint(f"{name}_wheel", (0, 1, 0), None, role="wheel", armature=0.05)])
+    steer = Body(f"{name}/steer", pos=(0, side * 0.4, 0), joints=[Joint(f"{name}_steer", steer_axis, lim, armature=0.1)],
+                 geoms=[Geom("sphere", size=(0.045,))], children=[wheel])
+    shin = Body(f"{name}/shin", pos=(0, side * 0.4, 0), joints=[Joint(f"{name}_knee", (1, 0, 0), lim, armature=0.1)],
+                geoms=[Geom("capsule", size=(0.04,), fromto=(0, 0, 0, 0, side * 0.4, 0))], children=[steer])
+    hip = Body(f"{name}/hip", pos=(hx, 0, 0),
+               joints=[Joint(f"{name}_pitch", (0, 1, 0), lim, armature=0.1), Joint(f"{name}_roll", (1, 0, 0), lim, armature=0.1)],
+               geoms=[Geom("capsule", size=(0.04,), fromto=(0, 0, 0, 0, side * 0.4, 0))], children=[shin])
+    legs.append(hip)
+    for j in ("pitch", "roll", "knee", "steer", "wheel"):
+      acts.append(Actuator(f"{name}_{j}", gear=300.0, power_limit=power))
+  torso = Body("torso", geoms=[Geom("capsule", size=(0.08,), fromto=(-0.5, 0, 0, 0.5, 0, 0))], children=legs)
+  return Robot("car-leg", torso, acts, density=1000.0, start_height=TIRE_R + 0.02, contact_solref=(0.02, 2.0))
+
+
+def _locks(**angles) -> dict:
+  out = {}
+  for leg in ("fl", "fr", "rl", "rr"):
+    side = 1 if leg.endswith("l") else -1
+    for j, a in angles.items():
+      out[f"{leg}_{j}"] = a * side if j in ("roll", "knee") else a
+  return out
+
+
+# car: limbs rigid and straight, wheels driven
+CAR = Configuration("car", _locks(pitch=0.0, roll=0.0, knee=0.0, steer=0.0))
+# walker: wheels locked, legs bent down (roll down, knee further down), hips pitch free to step
+WALKER = Configuration("walker", {**_locks(roll=deg(-30), steer=0.0), **{f"{l}_wheel": 0.0 for l in ("fl", "fr", "rl", "rr")}})
+# narrow lane: legs folded up under the torso (roll and knee), wheels driven
+FOLDED = Configuration("folded-car", _locks(pitch=0.0, roll=deg(-75), knee=deg(75), steer=0.0))
+
+SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
+
+STAIRS = TaskSpec(
+  id="car-leg-stairs",
+  robot=robot(),
+  map=Map([Plane(100.0), Stairs(0.5, 0.4, 30), Plane(60.0), Stairs(0.5, 0.4, 28)], x_start=0.0, x_end=260.0),
+  subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=-2.0)],
+  horizon=28.0,
+  sim=SIM,
+  train=TrainParams(learning_rate=3e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
+  termination=TerminationParams(max_tilt=1.2 * 3.14159265 / 2, min_height=-1.0, max_height=10.0),
+  start_yaw=deg(18),
+  notes="Stairs physically built as boxes and observed from the same map (fixes TASKS' mismatch).",
+)
+
+NARROW = TaskSpec(
+  id="car-leg-narrow",
+  robot=robot(limb_range=80.0, steer_axis=(1.0, 0.0, 0.0), power=500.0),
+  map=Map([Plane(100.0), NarrowLane(100.0, 1.2, wall_height=2.0)], x_start=-95.0, x_end=800.0),
+  subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0)],
+  horizon=20.0,
+  sim=SIM,
+  train=TrainParams(learning_rate=4e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
+  termination=TerminationParams(min_height=-1.0, max_height=10.0),
+  start_yaw=deg(18),
+)

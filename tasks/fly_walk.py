@@ -1,0 +1,103 @@
+"""Fly-walk: an H-frame with four rotor hubs whose blade chains fold down into legs
+(TASKS.md Sec. 1-2).
+
+Robot: H-frame of three capsules (2 m, r 0.06; rails along x at y = +-1, crossbar along y),
+four posts (0.3 m) at the corners carrying a rotor hub (hinge about z, unlimited). Each hub
+carries two blade chains (+-y), three segments each, 0.3 m apart from 0.06 m off the axis; each
+segment is a flat box blade (span 0.3, chord 0.15, 0.02 thick) on a hinge about x (+-40 deg:
+it folds or flaps), pitched 15 deg about its span. Diagonal hubs spin the same way, neighbours
+opposite (counter-rotating pairs): `SPIN[hub]` is the sign of the rotor command that lifts.
+J = 28 hinges, 28 motors (gear 300). Density 600; thrust only from the fluid kernel on the blades.
+"""
+
+from l2r_warp.media import GeomFluid
+from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
+from l2r_warp.task import (Configuration, RewardParams, SimParams, SubTask, TaskSpec, TerminationParams,
+                           TrainParams, ObsParams)
+from l2r_warp.terrain import Map, Mountain, Pit, Plane, Tunnel
+
+HUBS = {"h0": (1.0, 1.0), "h1": (-1.0, 1.0), "h2": (-1.0, -1.0), "h3": (1.0, -1.0)}
+SPIN = {"h0": 1.0, "h1": -1.0, "h2": 1.0, "h3": -1.0}
+PITCH = deg(15)
+BLADE = dict(span=0.3, chord=0.15, thick=0.02)
+
+
+def _chain(hub: str, side: int, spin: float) -> Body:
+  child = None
+  for k in reversed(range(3)):
+    y0 = side * (0.06 if k == 0 else 0.3)
+    blade = Geom("box", size=(BLADE["chord"] / 2, BLADE["span"] / 2, BLADE["thick"] / 2),
+                 pos=(0, side * BLADE["span"] / 2, 0), euler=(0, side * spin * PITCH, 0),
+                 name=f"{hub}/{'p' if side > 0 else 'n'}{k}/blade", fluid=GeomFluid(cd=1.05, cl=1.0, lift_axis=2))
+    child = Body(f"{hub}/{'p' if side > 0 else 'n'}{k}", pos=(0, y0, 0), geoms=[blade],
+                 joints=[Joint(f"{hub}_{'p' if side > 0 else 'n'}{k}", (1, 0, 0), (deg(-40), deg(40)), armature=1.0)],
+                 children=[child] if child else [])
+  return child
+
+
+def robot() -> Robot:
+  hubs = []
+  for h, (x, y) in HUBS.items():
+    hub = Body(f"{h}/hub", pos=(0, 0, 0.3), geoms=[Geom("cylinder", size=(0.08, 0.03))],
+               joints=[Joint(f"{h}_hub", (0, 0, 1), None, role="rotor", armature=1.0)],
+               children=[_chain(h, 1, SPIN[h]), _chain(h, -1, SPIN[h])])
+    hubs.append(Body(f"{h}/post", pos=(x, y, 0), geoms=[Geom("capsule", size=(0.06,), fromto=(0, 0, 0, 0, 0, 0.3))],
+                     children=[hub]))
+  frame = Body("frame", geoms=[
+    Geom("capsule", size=(0.06,), fromto=(-1, -1, 0, 1, -1, 0)),
+    Geom("capsule", size=(0.06,), fromto=(-1, 1, 0, 1, 1, 0)),
+    Geom("capsule", size=(0.06,), fromto=(0, -1, 0, 0, 1, 0)),
+  ], children=hubs)
+  rb = Robot("fly-walk", frame, [], density=600.0, start_height=0.1)
+  acts = [Actuator(j, gear=300.0) for j in rb.lockable]
+  return Robot("fly-walk", frame, acts, density=600.0, start_height=0.1)
+
+
+def _blades(angles) -> dict:
+  out = {}
+  for h in HUBS:
+    for side in ("p", "n"):
+      sgn = 1.0 if side == "p" else -1.0
+      for k, a in enumerate(angles):
+        out[f"{h}_{side}{k}"] = -sgn * a  # a > 0 folds down on both sides
+  return out
+
+
+# drone: blades flat and rigid, hubs spin
+DRONE = Configuration("drone", _blades([0.0, 0.0, 0.0]))
+# walker: hubs swing the legs fore and aft, first segments lift them, outer segments folded down
+WALKER = Configuration("walker", {k: v for k, v in _blades([0.0, deg(40), deg(40)]).items() if not k.endswith("0")})
+
+SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=(1.225, 1.5e-5), njmax=192)
+OBS = ObsParams(spacing=1.0, count=25, behind=5.0, clip=10.0)
+
+MOUNT = TaskSpec(
+  id="fly-walk-mount",
+  robot=robot(),
+  map=Map([Tunnel(50.0, 1.4), Plane(15.0), Mountain(60.0, 15.0), Plane(20.0), Tunnel(100.0, 1.4)],
+          x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
+  subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("mount", DRONE, segment=1, offset=4.0),
+            SubTask("tunnel-2", WALKER, segment=4)],
+  horizon=20.0,
+  sim=SIM,
+  train=TrainParams(learning_rate=3e-4, entropy_coef=0.04, eps_start=0.05, eps_end=0.01),
+  reward=RewardParams(updown=0.8, crash_penalty=20.0),
+  termination=TerminationParams(min_height=-1.0),
+  obs=OBS,
+  start_y=0.0,
+)
+
+PIT = TaskSpec(
+  id="fly-walk-pit",
+  robot=robot(),
+  map=Map([Tunnel(50.0, 1.4), Plane(9.5), Pit(6.0, 40.0), Plane(44.5), Tunnel(100.0, 1.4)],
+          x_start=-50.0, lead_segment=Tunnel(20.0, 1.4), x_end=500.0),
+  subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("pit", DRONE, segment=1, offset=2.0),
+            SubTask("tunnel-2", WALKER, segment=4)],
+  horizon=20.0,
+  sim=SIM,
+  train=TrainParams(learning_rate=3e-4, entropy_coef=0.05, eps_start=0.04, eps_end=0.01),
+  reward=RewardParams(crash_penalty=20.0),
+  termination=TerminationParams(min_height=-45.0, max_height=10.0),
+  obs=OBS,
+)

@@ -1,0 +1,145 @@
+"""The paper's seven tasks as rsl-rl environments: shapes, rewards, resets, configurations,
+and physical sanity of the domain experts' configurations."""
+
+import math
+
+import pytest
+import torch
+
+from l2r_warp import make_env
+from tasks import get_task, list_tasks
+
+ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
+       "wheel-fly-swim"]
+
+
+def test_registry():
+  assert list_tasks() == ALL
+  with pytest.raises(ValueError, match="unknown task 'nope'"):
+    get_task("nope")
+  with pytest.raises(ValueError, match="subtask must be in"):
+    make_env("car-leg-stairs", 1, device="cpu", subtask=5)
+  with pytest.raises(ValueError, match="num_envs"):
+    make_env("car-leg-stairs", 0, device="cpu")
+
+
+@pytest.mark.parametrize("task_id", ALL)
+def test_env_contract(task_id):
+  """Observation groups and shapes, finite rewards, time-out and crash resets, and that a
+  configuration changes the dynamics (same actions, world 0 all locked, world 1 free)."""
+  task = get_task(task_id)
+  env = make_env(task_id, 2, device="cpu", seed=1)
+  sim = env.sim
+  J, K = sim.num_locks, task.obs.count
+  obs = env.get_observations()
+  assert set(obs.keys()) == {"task", "design", "state"}
+  assert obs["task"].shape == (2, 3 * K)
+  assert obs["design"].shape == (2, 2 * J)
+  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + (sim.mjm.nq - 7) + (sim.mjm.nv - 6))
+  assert env.num_actions == sim.nu and env.max_episode_length == round(task.horizon / env.dt)
+  assert J == len(task.robot.lockable)
+
+  mask = torch.tensor([[True] * J, [False] * J])
+  env.set_configuration(mask, torch.zeros(2, J))
+  assert torch.equal(env.get_observations()["design"][:, :J], mask.float())
+  gen = torch.Generator().manual_seed(0)
+  for _ in range(3):
+    a = (torch.rand(1, env.num_actions, generator=gen) * 2 - 1).expand(2, -1)
+    obs, rew, dones, extras = env.step(a)
+    assert torch.isfinite(rew).all() and all(torch.isfinite(v).all() for v in obs.values())
+    assert {"time_outs", "log"} <= set(extras) and "/S" in extras["log"]
+  hinge_q = sim.qpos[:, 7:]
+  assert (hinge_q[0] - hinge_q[1]).abs().max().item() > 1e-3  # locked vs free differ
+
+  # time-out: the horizon is reported as a time-out and the world restarts
+  env.episode_length_buf[0] = env.max_episode_length - 1
+  _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
+  assert dones[0].item() == 1 and extras["time_outs"][0].item()
+  assert env.episode_length_buf[0].item() == 0
+  # crash: a base far below the ground ends the episode, is not a time-out, gets the penalty
+  q = sim.qpos.clone()
+  q[1, 2] -= 50.0
+  sim.reset(env_ids=[1], qpos=q[1:2])
+  _, rew, dones, extras = env.step(torch.zeros(2, env.num_actions))
+  assert dones[1].item() == 1 and not extras["time_outs"][1].item()
+  assert rew[1].item() < -task.reward.crash_penalty / 2
+  assert sim.qpos[1, 0].item() == pytest.approx(env.start_x[1].item(), abs=1e-4)  # back at its start
+
+
+def _expert(task_id, subtask, command):
+  env = make_env(task_id, 1, device="cpu", subtask=subtask)
+  env.set_expert_configuration(subtask)
+  env.reset()
+  names = [env.sim.mjm.actuator(i).name.split("/", 1)[1] for i in range(env.num_actions)]
+  return env, torch.tensor([[command(n) for n in names]])
+
+
+@pytest.mark.parametrize("task_id,spin_module,suffix,level", [
+  ("fly-walk-mount", "tasks.fly_walk", "_hub", 0.6),
+  ("wheel-fly-mount", "tasks.wheel_fly", "_prop", 0.5),
+])
+def test_flying_configuration_climbs(task_id, spin_module, suffix, level):
+  """The expert drone configuration climbs >= 1 m within 5 s under a constant rotor command:
+  thrust comes only from the fluid kernel's lift on the spinning blades."""
+  import importlib
+
+  spin = importlib.import_module(spin_module).SPIN
+  env, a = _expert(task_id, 1, lambda n: spin[n.split("_")[0]] * level if n.endswith(suffix) else 0.0)
+  z0 = env.sim.qpos[0, 2].item()
+  steps = int(5.0 / env.dt)
+  for i in range(steps):
+    _, _, dones, _ = env.step(a)
+    assert not dones[0], f"episode ended at step {i}"
+    if env.sim.qpos[0, 2].item() > z0 + 1.0:
+      break
+  assert env.sim.qpos[0, 2].item() > z0 + 1.0
+  # with the rotors still, the same robot does not leave the ground
+  env2, _ = _expert(task_id, 1, lambda n: 0.0)
+  for _ in range(20):
+    env2.step(torch.zeros(1, env2.num_actions))
+  assert env2.sim.qpos[0, 2].item() < z0 + 0.2
+
+
+def test_car_configuration_drives_forward():
+  """Car-leg's car: limbs locked straight, wheels driven: > 5 m forward in 2 s on the plane."""
+  env, a = _expert("car-leg-stairs", 0, lambda n: 0.3 if n.endswith("_wheel") else 0.0)
+  x0 = env.sim.qpos[0, 0].item()
+  for _ in range(50):
+    env.step(a)
+  assert env.sim.qpos[0, 0].item() - x0 > 5.0
+
+
+def test_legged_configuration_stands():
+  """Car-leg's walker (wheels locked, legs angled 30 deg down) stands: its locked legs lift
+  the base above the height it starts at (tires on the ground, legs flat), and over the next
+  1.6 s without command it stays there (within 10%) and level (tilt < 10 deg)."""
+  env, a = _expert("car-leg-stairs", 1, lambda n: 0.0)
+
+  def height():
+    q = env.sim.qpos[0]
+    return q[2].item() - env.ground(q[None, 0]).item()
+
+  h_start = height()
+  for _ in range(10):
+    env.step(a)
+  h1 = height()
+  assert h1 > h_start + 0.05
+  for _ in range(40):
+    _, _, dones, _ = env.step(a)
+    assert not dones[0]
+  q = env.sim.qpos[0]
+  up_z = 1 - 2 * (q[4] ** 2 + q[5] ** 2).item()
+  assert abs(height() - h1) < 0.1 * h1
+  assert math.degrees(math.acos(min(1.0, up_z))) < 10
+
+
+def test_swimming_configuration_propels_itself():
+  """Wheel-fly (swim)'s boat: in the pool, the propellers drive it > 1 m forward in 2 s."""
+  from tasks.wheel_fly import SPIN
+
+  env, a = _expert("wheel-fly-swim", 1, lambda n: SPIN[n.split("_")[0]] * 1.0 if n.endswith("_prop") else 0.0)
+  x0 = env.sim.qpos[0, 0].item()
+  assert env.surface(env.sim.qpos[:1, 0]).item() == pytest.approx(0.0)  # it starts in the pool
+  for _ in range(50):
+    env.step(a)
+  assert env.sim.qpos[0, 0].item() - x0 > 1.0

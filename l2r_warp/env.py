@@ -107,6 +107,7 @@ class ReconfigEnv(VecEnv):
     self._last_z = torch.zeros(N, device=dev)
     self._target_yaw = torch.zeros(N, device=dev)
     self.nonfinite_resets = torch.zeros((), dtype=torch.long, device=dev)
+    self.last_episode_S = torch.zeros(N, device=dev)  # S of each world's last finished episode
     self.reset()
 
   # ------------------------------------------------------------------ terrain lookups
@@ -164,8 +165,8 @@ class ReconfigEnv(VecEnv):
     self._target_yaw.masked_fill_(m, 0.0)
     self.episode_length_buf.masked_fill_(m, 0)
 
-  def set_configuration(self, mask, angles, env_ids=None, validate: bool = True):
-    self.sim.set_configuration(mask, angles, env_ids, validate=validate)
+  def set_configuration(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
+    self.sim.set_configuration(mask, angles, env_ids, validate=validate, env_mask=env_mask)
 
   def configuration_tensors(self, config) -> tuple[torch.Tensor, torch.Tensor]:
     """(mask [J] bool, angles [J]) of a `Configuration` in the lockable order."""
@@ -263,15 +264,14 @@ class ReconfigEnv(VecEnv):
     dones = term | time_out
 
     S = (x - self.x_map_start) / self.L_map
+    self.last_episode_S.copy_(torch.where(dones, S, self.last_episode_S))
     nonfinite = (~finite).sum()
     self.nonfinite_resets += nonfinite
-    done_f = dones.float()
-    n_done = done_f.sum().clamp(min=1)
     extras = {
       "time_outs": time_out & ~term,
       "log": {
         "/S": S.mean(),
-        "/S_episode_end": (S * done_f).sum() / n_done,
+        "/S_last_episode": self.last_episode_S.mean(),
         "/crashes": (term & finite).float().sum(),
         "/nonfinite_resets": nonfinite.float(),
       },

@@ -501,10 +501,19 @@ class Simulator:
   def _lock_angle_full(self):
     return wp.to_torch(self._lock_angle)
 
-  def _stage_configuration(self, mask, angles, env_ids, validate: bool):
+  def _stage_configuration(self, mask, angles, env_ids, validate: bool, env_mask=None):
     J = self.num_locks
     if J == 0:
       raise ValueError("this model has no lockable joints")
+    if env_mask is not None:
+      # full [N, J] mask/angles, applied where env_mask: no host synchronisation
+      sel = env_mask.to(device=self.torch_device).reshape(-1)
+      if validate and (tuple(mask.shape) != (self.num_envs, J) or tuple(angles.shape) != (self.num_envs, J)):
+        raise ValueError(f"with env_mask, mask and angles must have shape ({self.num_envs}, {J})")
+      self._world_sel_t.copy_(sel.to(self._world_sel_t.dtype))
+      self._cfg_mask_t[:, :J] = mask.to(device=self.torch_device, dtype=torch.float32)
+      self._cfg_angle_t[:, :J] = angles.to(device=self.torch_device, dtype=torch.float32)
+      return
     ids = self._env_ids(env_ids)
     mask = torch.as_tensor(mask, device=self.torch_device)
     angles = torch.as_tensor(angles, device=self.torch_device)
@@ -523,10 +532,11 @@ class Simulator:
     self._cfg_mask_t[ids, :J] = mask.to(torch.float32)
     self._cfg_angle_t[ids, :J] = angles.to(torch.float32)
 
-  def set_configuration(self, mask, angles, env_ids=None, validate: bool = True):
+  def set_configuration(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
     """Lock now: `mask` bool [n, J] and `angles` [n, J] in `lockable` order for worlds
-    `env_ids` (default all). Angles are clamped into each joint's range."""
-    self._stage_configuration(mask, angles, env_ids, validate)
+    `env_ids` (default all), or [N, J] for the worlds where the bool `env_mask` [N] is set.
+    Angles are clamped into each joint's range."""
+    self._stage_configuration(mask, angles, env_ids, validate, env_mask)
     with self._scoped():
       launch_apply_lock(self, self._world_sel, self._cfg_mask, self._cfg_angle)
 

@@ -1,0 +1,111 @@
+"""ONNX export of a trained primitive: mask tail (probabilities), angle tail (angles from the
+squashed means) and control tail (mean action, o_s normalisation baked in), plus metadata.
+Files are written into a temporary directory and renamed into place: all or nothing."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import shutil
+import tempfile
+
+import torch
+import torch.nn as nn
+
+
+class MaskHead(nn.Module):
+  def __init__(self, design):
+    super().__init__()
+    self.mlp = copy.deepcopy(design.mask_actor)
+
+  def forward(self, task):
+    return torch.sigmoid(self.mlp(task))
+
+
+class AngleHead(nn.Module):
+  def __init__(self, design):
+    super().__init__()
+    self.mlp = copy.deepcopy(design.angle_actor)
+    self.register_buffer("lo", design.lo.clone())
+    self.register_buffer("hi", design.hi.clone())
+
+  def forward(self, task, mask):
+    u = self.mlp(torch.cat([task, mask], dim=-1))
+    return self.lo + (self.hi - self.lo) * (torch.tanh(u) + 1.0) * 0.5
+
+
+class ControlHead(nn.Module):
+  def __init__(self, actor):
+    super().__init__()
+    self.norm = copy.deepcopy(actor.state_normalizer).eval()
+    self.mlp = copy.deepcopy(actor.mlp)
+    self.groups = list(actor.obs_groups)
+
+  def forward(self, state, task, design):
+    parts = {"state": self.norm(state), "task": task, "design": design}
+    return self.mlp(torch.cat([parts[g] for g in self.groups], dim=-1))
+
+
+def _onnx(module: nn.Module, inputs: tuple, path: str, input_names, output_names, metadata: dict):
+  module = module.cpu().eval()
+  kw = dict(export_params=True, opset_version=18, input_names=input_names, output_names=output_names,
+            dynamic_axes={n: {0: "batch"} for n in input_names + output_names})
+  try:
+    torch.onnx.export(module, inputs, path, dynamo=False, **kw)
+  except TypeError:
+    torch.onnx.export(module, inputs, path, **kw)
+  import onnx
+
+  model = onnx.load(path)
+  for k, v in metadata.items():
+    entry = model.metadata_props.add()
+    entry.key, entry.value = k, v if isinstance(v, str) else json.dumps(v)
+  onnx.save(model, path)
+
+
+def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict:
+  """Writes mask.onnx, angle.onnx, control.onnx and primitive.json into out_dir."""
+  design, actor = alg.design, alg.get_policy()
+  obs = env.get_observations()
+  with torch.no_grad():
+    mask, angles = design.deterministic(obs["task"][:1])
+  sim = env.sim
+  meta = {
+    "task": env.task.id,
+    "subtask": subtask,
+    "lockable_joints": list(sim.lockable),
+    "actuators": [sim.mjm.actuator(i).name for i in range(sim.nu)],
+    "observation": {
+      "task": {"size": int(obs["task"].shape[-1]), "layout": "ground, ceiling, water surface minus base z at "
+               f"x + {env.task.obs.spacing} * k - {env.task.obs.behind}, k < {env.task.obs.count}; clipped to "
+               f"+-{env.task.obs.clip}"},
+      "design": {"size": int(obs["design"].shape[-1]), "layout": "lock mask [J] then lock angles [J]"},
+      "state": {"size": int(obs["state"].shape[-1]), "layout": "height above ground, base quat (w,x,y,z), base-frame "
+                "linear velocity, angular velocity, hinge qpos, hinge qvel"},
+      "control_input_order": list(actor.obs_groups),
+    },
+    "deterministic_configuration": {"mask": mask[0].bool().tolist(), "angles": angles[0].tolist(),
+                                    "from": "o_t at the sub-task's start"},
+    "control_dt": env.dt,
+    "action_range": [-1.0, 1.0],
+  }
+  parent = os.path.dirname(os.path.abspath(out_dir)) or "."
+  os.makedirs(parent, exist_ok=True)
+  tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
+  try:
+    T, J, S = obs["task"].shape[-1], sim.num_locks, obs["state"].shape[-1]
+    _onnx(MaskHead(design), (torch.zeros(1, T),), os.path.join(tmp, "mask.onnx"), ["task"], ["mask_prob"], meta)
+    _onnx(AngleHead(design), (torch.zeros(1, T), torch.zeros(1, J)), os.path.join(tmp, "angle.onnx"), ["task", "mask"],
+          ["angles"], meta)
+    _onnx(ControlHead(actor), (torch.zeros(1, S), torch.zeros(1, T), torch.zeros(1, 2 * J)),
+          os.path.join(tmp, "control.onnx"), ["state", "task", "design"], ["action"], meta)
+    with open(os.path.join(tmp, "primitive.json"), "w") as f:
+      json.dump(meta, f, indent=2)
+    if os.path.exists(out_dir):
+      shutil.rmtree(out_dir)
+    os.replace(tmp, out_dir)
+  except BaseException:
+    shutil.rmtree(tmp, ignore_errors=True)
+    raise
+  return meta

@@ -1,0 +1,395 @@
+"""The multi-tail primitive (paper Sec. 4): configuration-control co-optimisation on rsl-rl.
+
+- A shared extractor selects, aligns and normalises the observation groups: o_t (`task`),
+  o_d (`design`: lock mask and angles) and o_s (`state`, empirically normalised).
+- Three tails, each an actor and a critic: the lock mask (Bernoulli per lockable joint, from
+  o_t), the lock angles (Gaussian per joint, squashed into the joint's range, from (o_t, mask))
+  and the control (Gaussian per actuator, from (o_s, o_t, o_d)).
+- `MultiTailPPO` extends rsl-rl's PPO: the control tail is PPO's actor/critic (with the
+  actuators of locked joints masked out of its log-probabilities and entropy); the design tails
+  are single-step decisions taken at each world's reset, whose reward is the episode's
+  discounted return R; their critics regress R and their advantages R - V are normalised apart
+  from the control advantages (BodyGen's credit assignment). A design transition enters an
+  update once its episode has ended. Epsilon-greedy design exploration and the staged
+  optimisation (angle tail frozen until `stage_opt_start_steps`) are switches.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP, EmpiricalNormalization
+from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils import resolve_class, resolve_obs_groups
+from tensordict import TensorDict
+
+SQUASH_EPS = 1e-6
+
+
+# ---------------------------------------------------------------------------------- control tail
+class ControlActor(MLPModel):
+  """The control tail's actor: latent = [normalised o_s, o_t, o_d]; log-probabilities and
+  entropy sum only over actuators whose joint is not locked (`act_joint`: the lockable joint
+  index of each actuator, -1 for none)."""
+
+  def __init__(self, obs, obs_groups, obs_set, output_dim, act_joint=None, num_locks=0, state_normalizer=None,
+               **kwargs):
+    kwargs.pop("obs_normalization", None)
+    super().__init__(obs, obs_groups, obs_set, output_dim, obs_normalization=False, **kwargs)
+    if "state" not in self.obs_groups:
+      raise ValueError(f"the control tail needs the 'state' group, got {self.obs_groups}")
+    self.state_normalizer = state_normalizer or EmpiricalNormalization(obs["state"].shape[-1])
+    self.num_locks = int(num_locks)
+    aj = torch.as_tensor(act_joint if act_joint is not None else [-1] * output_dim, dtype=torch.long)
+    self.register_buffer("act_joint", aj)
+    self._free = None
+
+  def get_latent(self, obs, masks=None, hidden_state=None):
+    parts = [self.state_normalizer(obs[g]) if g == "state" else obs[g] for g in self.obs_groups]
+    if self.num_locks and "design" in obs.keys():
+      lock = obs["design"][..., : self.num_locks]
+      locked = torch.where(self.act_joint >= 0, lock[..., self.act_joint.clamp(min=0)], torch.zeros_like(lock[..., :1]))
+      self._free = 1.0 - (locked > 0.5).float()
+    else:
+      self._free = None
+    return torch.cat(parts, dim=-1)
+
+  def get_output_log_prob(self, outputs):
+    lp = self.distribution._distribution.log_prob(outputs)
+    return (lp * self._free).sum(-1) if self._free is not None else lp.sum(-1)
+
+  @property
+  def output_entropy(self):
+    ent = self.distribution._distribution.entropy()
+    return (ent * self._free).sum(-1) if self._free is not None else ent.sum(-1)
+
+  def update_normalization(self, obs):
+    self.state_normalizer.update(obs["state"])
+
+
+class ControlCritic(MLPModel):
+  """The control tail's critic; shares the actor's o_s normaliser (it does not update it)."""
+
+  def __init__(self, obs, obs_groups, obs_set, output_dim, state_normalizer=None, **kwargs):
+    kwargs.pop("obs_normalization", None)
+    kwargs.pop("act_joint", None)
+    kwargs.pop("num_locks", None)
+    super().__init__(obs, obs_groups, obs_set, output_dim, obs_normalization=False, **kwargs)
+    self.state_normalizer = state_normalizer or EmpiricalNormalization(obs["state"].shape[-1])
+
+  def get_latent(self, obs, masks=None, hidden_state=None):
+    return torch.cat([self.state_normalizer(obs[g]) if g == "state" else obs[g] for g in self.obs_groups], dim=-1)
+
+  def update_normalization(self, obs):
+    pass  # the actor updates the shared normaliser
+
+
+# ---------------------------------------------------------------------------------- design tails
+class DesignTails(nn.Module):
+  """Mask tail (Bernoulli logits from o_t) and angle tail (Gaussian over pre-squash u from
+  [o_t, mask]), each with a critic. angle = lo + (hi - lo) (tanh(u) + 1) / 2."""
+
+  def __init__(self, task_dim: int, ranges: torch.Tensor, hidden=(512, 512, 512), activation="elu", init_std=1.0):
+    super().__init__()
+    J = ranges.shape[0]
+    self.num_locks = J
+    self.task_dim = task_dim
+    self.register_buffer("lo", ranges[:, 0].clone())
+    self.register_buffer("hi", ranges[:, 1].clone())
+    self.mask_actor = MLP(task_dim, J, list(hidden), activation)
+    self.mask_critic = MLP(task_dim, 1, list(hidden), activation)
+    self.angle_actor = MLP(task_dim + J, J, list(hidden), activation)
+    self.angle_critic = MLP(task_dim + J, 1, list(hidden), activation)
+    self.angle_log_std = nn.Parameter(torch.full((J,), math.log(init_std)))
+    with torch.no_grad():  # start near p(lock) = 0.5, angle near mid-range
+      for m in (self.mask_actor, self.angle_actor):
+        last = [l for l in m.modules() if isinstance(l, nn.Linear)][-1]
+        last.weight.mul_(0.01)
+        last.bias.zero_()
+
+  # distributions
+  def mask_dist(self, o_t):
+    return torch.distributions.Bernoulli(logits=self.mask_actor(o_t))
+
+  def angle_dist(self, o_t, mask):
+    mean = self.angle_actor(torch.cat([o_t, mask], dim=-1))
+    return torch.distributions.Normal(mean, self.angle_log_std.exp().expand_as(mean))
+
+  def mask_value(self, o_t):
+    return self.mask_critic(o_t).squeeze(-1)
+
+  def angle_value(self, o_t, mask):
+    return self.angle_critic(torch.cat([o_t, mask], dim=-1)).squeeze(-1)
+
+  # log-probabilities and entropies: sums over joints (angles: over locked joints only)
+  @staticmethod
+  def mask_log_prob(dist, mask):
+    return dist.log_prob(mask).sum(-1)
+
+  @staticmethod
+  def angle_log_prob(dist, u, mask):
+    return (dist.log_prob(u) * mask).sum(-1)
+
+  @staticmethod
+  def angle_entropy(dist, mask):
+    return (dist.entropy() * mask).sum(-1)
+
+  def squash(self, u):
+    return self.lo + (self.hi - self.lo) * (torch.tanh(u) + 1.0) * 0.5
+
+  def unsquash(self, angle):
+    y = (2.0 * (angle - self.lo) / (self.hi - self.lo) - 1.0).clamp(-1 + SQUASH_EPS, 1 - SQUASH_EPS)
+    return torch.atanh(y)
+
+  def deterministic(self, o_t):
+    """The primitive's configuration: mask = p > 0.5, angles = squashed means."""
+    mask = (torch.sigmoid(self.mask_actor(o_t)) > 0.5).float()
+    return mask, self.squash(self.angle_actor(torch.cat([o_t, mask], dim=-1)))
+
+
+def joint_ranges(sim) -> torch.Tensor:
+  """Lock-angle ranges of the lockable joints; unlimited joints get [-pi, pi]."""
+  r = torch.as_tensor(sim.lock_range, dtype=torch.float32).clone()
+  unl = ~torch.isfinite(r).all(dim=1)
+  r[unl] = torch.tensor([-math.pi, math.pi])
+  return r
+
+
+class DesignBuffer:
+  """Finished design transitions (one per ended episode), written without host syncs: each
+  step scatters all N rows, rows of worlds whose episode did not end go to a dump slot."""
+
+  def __init__(self, capacity: int, task_dim: int, J: int, device):
+    self.capacity = capacity
+    f = lambda *s: torch.zeros(capacity + 1, *s, device=device)  # noqa: E731
+    self.o_t, self.mask, self.u = f(task_dim), f(J), f(J)
+    self.logp_mask, self.logp_angle, self.v_mask, self.v_angle, self.ret = f(), f(), f(), f(), f()
+    self.count = torch.zeros((), dtype=torch.long, device=device)
+
+  def add(self, done: torch.Tensor, **rows):
+    d = done.long()
+    pos = torch.where(done, (self.count + torch.cumsum(d, 0) - 1).clamp(max=self.capacity - 1),
+                      torch.full_like(d, self.capacity))
+    for k, v in rows.items():
+      getattr(self, k).index_copy_(0, pos, v)
+    self.count.add_(d.sum()).clamp_(max=self.capacity)  # in place: stays a normal tensor under inference_mode
+
+  def clear(self):
+    self.count.zero_()
+
+
+class MultiTailPPO(PPO):
+  def __init__(self, actor, critic, storage, design: DesignTails | None = None, num_envs: int = 1,
+               eps_greedy: bool = True, eps_start: float = 0.05, eps_end: float = 0.01, stage_opt: bool = True,
+               stage_opt_start_steps: int = 30_000_000, total_steps: int = 1, design_lr: float = 3e-4,
+               design_epochs: int = 5, design_mini_batches: int = 4, design_entropy_coef: float = 0.01,
+               design_buffer: int | None = None, **kwargs):
+    super().__init__(actor, critic, storage, **kwargs)
+    self.design = design.to(self.device)
+    self.num_envs = num_envs
+    self.eps_greedy, self.eps_start, self.eps_end = eps_greedy, eps_start, eps_end
+    self.stage_opt, self.stage_opt_start_steps = stage_opt, stage_opt_start_steps
+    self.total_steps = max(1, total_steps)
+    self.design_epochs, self.design_mini_batches = design_epochs, design_mini_batches
+    self.design_entropy_coef = design_entropy_coef
+    d = self.design
+    self.mask_optimizer = torch.optim.Adam(list(d.mask_actor.parameters()) + list(d.mask_critic.parameters()), lr=design_lr)
+    self.angle_optimizer = torch.optim.Adam(
+      list(d.angle_actor.parameters()) + list(d.angle_critic.parameters()) + [d.angle_log_std], lr=design_lr)
+    J = d.num_locks
+    self.env = None  # set by the runner: where configurations are applied
+    task_dim = d.task_dim
+    self.buffer = DesignBuffer(design_buffer or 4 * num_envs, task_dim, J, self.device)
+    z = lambda *s: torch.zeros(num_envs, *s, device=self.device)  # noqa: E731
+    self.pending = {"o_t": z(task_dim), "mask": z(J), "u": z(J), "logp_mask": z(), "logp_angle": z(),
+                    "v_mask": z(), "v_angle": z()}
+    self._ret, self._disc = z(), torch.ones(num_envs, device=self.device)
+    self.env_steps = 0
+    self._initialised = False
+
+  # ------------------------------------------------------------------ schedule
+  @property
+  def eps(self) -> float:
+    if not self.eps_greedy:
+      return 0.0
+    frac = min(1.0, self.env_steps / self.total_steps)
+    return self.eps_start + (self.eps_end - self.eps_start) * frac
+
+  @property
+  def angle_frozen(self) -> bool:
+    return self.stage_opt and self.env_steps < self.stage_opt_start_steps
+
+  # ------------------------------------------------------------------ design sampling
+  @torch.no_grad()
+  def sample_design(self, o_t: torch.Tensor, eps: float | None = None):
+    """Stages 1 and 2 for every row: mask from o_t, then angles from (o_t, mask); with
+    probability eps a row's mask and angles are uniform instead (epsilon-greedy)."""
+    d = self.design
+    eps = self.eps if eps is None else eps
+    n = o_t.shape[0]
+    mdist = d.mask_dist(o_t)
+    mask = mdist.sample()
+    greedy = torch.rand(n, device=o_t.device) < eps
+    mask = torch.where(greedy[:, None], torch.bernoulli(torch.full_like(mask, 0.5)), mask)
+    adist = d.angle_dist(o_t, mask)
+    u = adist.sample()
+    uni = d.lo + (d.hi - d.lo) * torch.rand_like(u)
+    u = torch.where(greedy[:, None], d.unsquash(uni), u)
+    return {
+      "o_t": o_t, "mask": mask, "u": u,
+      "logp_mask": d.mask_log_prob(mdist, mask), "logp_angle": d.angle_log_prob(adist, u, mask),
+      "v_mask": d.mask_value(o_t), "v_angle": d.angle_value(o_t, mask),
+    }, greedy
+
+  @torch.no_grad()
+  def _new_designs(self, obs: TensorDict, where: torch.Tensor):
+    """Sample designs for the worlds in `where`, apply them, patch obs['design']."""
+    new, _ = self.sample_design(obs["task"])
+    for k, v in new.items():
+      self.pending[k].copy_(torch.where(where.view(-1, *([1] * (v.dim() - 1))), v, self.pending[k]))
+    angles = self.design.squash(self.pending["u"])
+    mask = self.pending["mask"]
+    self.env.set_configuration(mask > 0.5, angles, validate=False, env_mask=where)
+    J = self.design.num_locks
+    design = obs["design"]
+    design[:, :J] = torch.where(where[:, None], mask, design[:, :J])
+    design[:, J:] = torch.where(where[:, None], self.env.sim.lock_angle, design[:, J:])
+
+  def act(self, obs):
+    if not self._initialised:
+      self._new_designs(obs, torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+      self._initialised = True
+    return super().act(obs)
+
+  def process_env_step(self, obs, rewards, dones, extras):
+    raw = rewards.clone()
+    super().process_env_step(obs, rewards, dones, extras)
+    self.env_steps += self.num_envs
+    self._ret += self._disc * raw
+    self._disc *= self.gamma
+    done = dones.bool().view(-1)
+    self.buffer.add(done, ret=self._ret, **self.pending)
+    self._ret.masked_fill_(done, 0.0)
+    self._disc.masked_fill_(done, 1.0)
+    self._new_designs(obs, done)
+
+  # ------------------------------------------------------------------ updates
+  def _design_update(self, which: str) -> dict:
+    d, b = self.design, self.buffer
+    n = int(b.count.item())
+    if n < 2:
+      return {}
+    o_t, mask, u, ret = b.o_t[:n], b.mask[:n], b.u[:n], b.ret[:n]
+    old_logp = (b.logp_mask if which == "mask" else b.logp_angle)[:n]
+    old_v = (b.v_mask if which == "mask" else b.v_angle)[:n]
+    adv = ret - old_v
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    opt = self.mask_optimizer if which == "mask" else self.angle_optimizer
+    params = [p for g in opt.param_groups for p in g["params"]]
+    stats = {"surrogate": 0.0, "value": 0.0, "entropy": 0.0}
+    count = 0
+    mb = max(1, n // self.design_mini_batches)
+    for _ in range(self.design_epochs):
+      perm = torch.randperm(n, device=o_t.device)
+      for start in range(0, n, mb):
+        idx = perm[start : start + mb]
+        if which == "mask":
+          dist = d.mask_dist(o_t[idx])
+          logp, ent = d.mask_log_prob(dist, mask[idx]), dist.entropy().sum(-1)
+          v = d.mask_value(o_t[idx])
+        else:
+          dist = d.angle_dist(o_t[idx], mask[idx])
+          logp, ent = d.angle_log_prob(dist, u[idx], mask[idx]), d.angle_entropy(dist, mask[idx])
+          v = d.angle_value(o_t[idx], mask[idx])
+        ratio = torch.exp(logp - old_logp[idx])
+        a = adv[idx]
+        surr = torch.max(-a * ratio, -a * ratio.clamp(1 - self.clip_param, 1 + self.clip_param)).mean()
+        vloss = (v - ret[idx]).pow(2).mean()
+        loss = surr + self.value_loss_coef * vloss - self.design_entropy_coef * ent.mean()
+        opt.zero_grad()
+        loss.backward()
+        if self.is_multi_gpu:
+          from rsl_rl.utils import reduce_gradients_in_buckets
+
+          reduce_gradients_in_buckets(params, self.gpu_world_size, self.grad_reduce_bucket_mb)
+        nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        opt.step()
+        stats["surrogate"] += surr.item()
+        stats["value"] += vloss.item()
+        stats["entropy"] += ent.mean().item()
+        count += 1
+    return {f"{which}/{k}": v / count for k, v in stats.items()}
+
+  def update(self):
+    loss_dict = super().update()
+    loss_dict.update(self._design_update("mask"))
+    if not self.angle_frozen:
+      loss_dict.update(self._design_update("angle"))
+    n = int(self.buffer.count.item())
+    if n:
+      loss_dict["design/episodes"] = float(n)
+      loss_dict["design/return"] = self.buffer.ret[:n].mean().item()
+    with torch.no_grad():
+      p = torch.sigmoid(self.design.mask_actor(self.pending["o_t"])).mean(0)
+      loss_dict["design/mask_prob_mean"] = p.mean().item()
+      loss_dict["design/mask_concentration"] = (2 * (p - 0.5).abs()).mean().item()
+      loss_dict["design/angle_mean"] = self.env.sim.lock_angle.mean().item() if self.env is not None else 0.0
+    loss_dict["design/eps"] = self.eps
+    loss_dict["design/angle_frozen"] = float(self.angle_frozen)
+    self.buffer.clear()
+    return loss_dict
+
+  # ------------------------------------------------------------------ state
+  def train_mode(self):
+    super().train_mode()
+    self.design.train()
+
+  def eval_mode(self):
+    super().eval_mode()
+    self.design.eval()
+
+  def save(self):
+    out = super().save()
+    out["design_state_dict"] = self.design.state_dict()
+    out["mask_optimizer_state_dict"] = self.mask_optimizer.state_dict()
+    out["angle_optimizer_state_dict"] = self.angle_optimizer.state_dict()
+    out["env_steps"] = self.env_steps
+    return out
+
+  def load(self, loaded_dict, load_cfg, strict):
+    it = super().load(loaded_dict, load_cfg, strict)
+    self.design.load_state_dict(loaded_dict["design_state_dict"], strict=strict)
+    if load_cfg is None or load_cfg.get("optimizer"):
+      self.mask_optimizer.load_state_dict(loaded_dict["mask_optimizer_state_dict"])
+      self.angle_optimizer.load_state_dict(loaded_dict["angle_optimizer_state_dict"])
+    self.env_steps = int(loaded_dict.get("env_steps", 0))
+    return it
+
+  def broadcast_parameters(self):
+    super().broadcast_parameters()
+    for t in self.design.state_dict().values():
+      torch.distributed.broadcast(t, src=0)
+
+  @staticmethod
+  def construct_algorithm(obs, env, cfg, device):
+    alg_class, alg_cfg = resolve_class(cfg["algorithm"])
+    actor_class, actor_cfg = resolve_class(cfg["actor"])
+    critic_class, critic_cfg = resolve_class(cfg["critic"])
+    cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], ["actor", "critic"])
+    sim = env.sim
+    norm = EmpiricalNormalization(obs["state"].shape[-1])
+    actor = actor_class(obs, cfg["obs_groups"], "actor", env.num_actions, act_joint=sim.act_lock.tolist(),
+                        num_locks=sim.num_locks, state_normalizer=norm, **actor_cfg).to(device)
+    critic = critic_class(obs, cfg["obs_groups"], "critic", 1, state_normalizer=norm, **critic_cfg).to(device)
+    storage = RolloutStorage("rl", env.num_envs, cfg["num_steps_per_env"], obs, [env.num_actions], device)
+    dcfg = dict(alg_cfg.pop("design_cfg", {}) or {})
+    design = DesignTails(obs["task"].shape[-1], joint_ranges(sim), hidden=dcfg.get("hidden_dims", (512, 512, 512)),
+                         activation=dcfg.get("activation", "elu"), init_std=dcfg.get("init_std", 1.0))
+    alg = alg_class(actor, critic, storage, design=design, num_envs=env.num_envs, device=device, **alg_cfg,
+                    multi_gpu_cfg=cfg["multi_gpu"])
+    alg.env = env
+    return alg

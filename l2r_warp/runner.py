@@ -1,0 +1,73 @@
+"""`PrimitiveRunner`: rsl-rl's OnPolicyRunner for the multi-tail primitive (its learning loop
+is reused as is; the design stages live in MultiTailPPO.process_env_step), with atomic
+checkpoints, resume and ONNX export, and the default training configuration (Tab. 5-6)."""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+
+import torch
+from rsl_rl.runners import OnPolicyRunner
+
+from l2r_warp.task import TaskSpec
+
+
+def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool = True, control_hidden=(1024, 1024, 1024),
+                        design_hidden=(512, 512, 512), num_steps_per_env: int = 24, save_interval: int = 50,
+                        logger: str = "tensorboard") -> dict:
+  tr = task.train
+  return {
+    "num_steps_per_env": num_steps_per_env,
+    "save_interval": save_interval,
+    "logger": logger,
+    "check_for_nan": True,
+    "obs_groups": {"actor": ["state", "task", "design"], "critic": ["state", "task", "design"]},
+    "algorithm": {
+      "class_name": "l2r_warp.primitive:MultiTailPPO",
+      "learning_rate": tr.learning_rate, "entropy_coef": tr.entropy_coef, "num_learning_epochs": 5,
+      "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0,
+      "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01,
+      "eps_greedy": eps_greedy, "eps_start": tr.eps_start, "eps_end": tr.eps_end,
+      "stage_opt": stage_opt, "stage_opt_start_steps": tr.stage_opt_start_steps, "design_lr": tr.learning_rate,
+      "design_cfg": {"hidden_dims": list(design_hidden), "activation": "elu", "init_std": 1.0},
+    },
+    "actor": {"class_name": "l2r_warp.primitive:ControlActor", "hidden_dims": list(control_hidden), "activation": "elu",
+              "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}},
+    "critic": {"class_name": "l2r_warp.primitive:ControlCritic", "hidden_dims": list(control_hidden), "activation": "elu"},
+  }
+
+
+def latest_checkpoint(run_dir: str) -> str | None:
+  found = []
+  for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
+    m = re.match(r"model_(\d+)\.pt$", os.path.basename(p))
+    if m:
+      found.append((int(m.group(1)), p))
+  return max(found)[1] if found else None
+
+
+class PrimitiveRunner(OnPolicyRunner):
+  def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    per_it = self.cfg["num_steps_per_env"] * self.env.num_envs
+    self.alg.total_steps = self.alg.env_steps + num_learning_iterations * per_it
+    super().learn(num_learning_iterations, init_at_random_ep_len)
+
+  def save(self, path: str, infos: dict | None = None) -> None:
+    """Atomic: written to a temporary name, then renamed; never a half-written checkpoint."""
+    saved = self.alg.save()
+    saved["iter"] = self.current_learning_iteration
+    saved["infos"] = infos
+    tmp = f"{path}.tmp-{os.getpid()}"
+    torch.save(saved, tmp)
+    os.replace(tmp, path)
+    self.logger.save_model(path, self.current_learning_iteration)
+
+  def resume(self, run_dir: str) -> str:
+    path = latest_checkpoint(run_dir)
+    if path is None:
+      raise FileNotFoundError(f"--resume: no model_*.pt checkpoint in {run_dir}")
+    self.load(path)
+    self.current_learning_iteration += 1
+    return path

@@ -1,0 +1,104 @@
+#!/usr/bin/env python3
+"""Train the multi-tail primitive of one sub-task (or all K of a task, one after another).
+
+  python train/primitive.py --task car-leg-stairs --subtask 0 --num-envs 4096 --max-iterations 500
+
+Writes <log-dir>/<task>/<run>/subtask_<i>/: tensorboard logs, model_<it>.pt checkpoints and
+onnx/ (mask.onnx, angle.onnx, control.onnx, primitive.json) at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+
+def positive(v: str) -> int:
+  try:
+    iv = int(v)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v!r}") from None
+  if iv < 1:
+    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+  return iv
+
+
+def build_parser() -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--task", default=None, help="task id (default: the registry's default task)")
+  g = p.add_mutually_exclusive_group()
+  g.add_argument("--subtask", type=int, default=None, help="sub-task index (default 0)")
+  g.add_argument("--all-subtasks", action="store_true", help="train the K primitives of the task")
+  p.add_argument("--num-envs", type=positive, default=4096)
+  p.add_argument("--device", default=None, help="default: cuda:0 when available, else cpu")
+  p.add_argument("--max-iterations", type=positive, default=500)
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--log-dir", default="runs")
+  p.add_argument("--run-name", default=None, help="default: a timestamp")
+  p.add_argument("--num-steps-per-env", type=positive, default=24)
+  p.add_argument("--save-interval", type=positive, default=50)
+  p.add_argument("--no-eps-greedy", action="store_true", help="ablation: no epsilon-greedy design exploration")
+  p.add_argument("--no-stage-opt", action="store_true", help="ablation: train the angle tail from the start")
+  p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
+  p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
+  return p
+
+
+def train_one(args, task, subtask: int, run_dir: str):
+  import torch
+
+  from l2r_warp.env import make_env
+  from l2r_warp.export import export_primitive
+  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+
+  torch.manual_seed(args.seed + subtask)
+  env = make_env(task.id, args.num_envs, device=args.device, seed=args.seed + 1000 * subtask, subtask=subtask)
+  hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
+  cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
+                            num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval, **hidden)
+  out = os.path.join(run_dir, f"subtask_{subtask}")
+  os.makedirs(out, exist_ok=True)
+  runner = PrimitiveRunner(env, cfg, log_dir=out, device=env.sim.device)
+  if args.resume:
+    print(f"resuming from {runner.resume(out)}")
+  t0 = time.time()
+  runner.learn(args.max_iterations)
+  wall = time.time() - t0
+  meta = export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
+  steps = args.max_iterations * args.num_steps_per_env * args.num_envs
+  print(f"[primitive] {task.id} sub-task {subtask} ({task.subtasks[subtask].name}): {steps} env steps in {wall:.1f} s "
+        f"({steps / wall:.0f} env-steps/s with learning); S of last episodes {env.last_episode_S.mean().item():.3f}; "
+        f"configuration {meta['deterministic_configuration']['mask']}; exported {out}/onnx")
+  return out
+
+
+def main(argv=None) -> int:
+  parser = build_parser()
+  args = parser.parse_args(argv)
+  from tasks import DEFAULT_TASK, get_task, list_tasks
+
+  task_id = args.task or DEFAULT_TASK
+  if task_id not in list_tasks():
+    parser.error(f"unknown task {task_id!r}; choose one of {list_tasks()}")
+  task = get_task(task_id)
+  K = len(task.subtasks)
+  if args.subtask is not None and not 0 <= args.subtask < K:
+    parser.error(f"--subtask must be in [0, {K}) for {task_id} (its sub-tasks: {[s.name for s in task.subtasks]})")
+  if args.device is not None and not (args.device == "cpu" or args.device.startswith("cuda")):
+    parser.error(f"--device must be cpu or cuda[:N], got {args.device!r}")
+  if args.resume and args.run_name is None:
+    parser.error("--resume needs --run-name (the run to continue)")
+  run = args.run_name or time.strftime("%Y%m%d-%H%M%S")
+  run_dir = os.path.join(args.log_dir, task_id, run)
+  subtasks = range(K) if args.all_subtasks else [args.subtask or 0]
+  for i in subtasks:
+    train_one(args, task, i, run_dir)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,13 +1,12 @@
 #!/usr/bin/env bash
-# Installs everything (scripts/install.sh) and runs the main job: 4096 worlds on a GPU when
-# one is present, else a handful on the CPU.
+# Installs everything (scripts/install.sh) and runs the main job: a short primitive training
+# on the default task (car-leg-stairs, sub-task 0) with 4096 worlds on a GPU when one is
+# present, else 8 worlds and small networks on the CPU. Extra arguments go to train/primitive.py.
 set -euo pipefail
 source "$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)/install.sh"
 if python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
-  n=4096 steps=300
+  args=(--num-envs 4096 --max-iterations 100)
 else
-  n=8 steps=20
+  args=(--num-envs 8 --max-iterations 3 --small --device cpu)
 fi
-# Until train/primitive.py lands (issue 4), the main job is the simulator benchmark on the
-# 12-hinge quadruped: raw MJWarp step vs Simulator.step with fluid and lock kernels.
-python scripts/bench.py --num-envs "$n" --steps "$steps" "$@"
+python train/primitive.py "${args[@]}" "$@"

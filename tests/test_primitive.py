@@ -1,0 +1,216 @@
+"""The multi-tail primitive: distributions, epsilon-greedy, staged optimisation, design credit
+assignment, and a two-iteration training run through train/primitive.py with ONNX export."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from l2r_warp.primitive import ControlActor, DesignBuffer, DesignTails, MultiTailPPO
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+
+
+def _tails(J=3, T=5):
+  torch.manual_seed(0)
+  ranges = torch.tensor([[-1.0, 1.0], [0.0, 2.0], [-math.pi, math.pi]])[:J]
+  return DesignTails(T, ranges, hidden=(16, 16), init_std=0.7)
+
+
+def test_design_log_probs_and_entropies_match_torch_distributions():
+  d = _tails()
+  o_t = torch.randn(6, 5)
+  logits = d.mask_actor(o_t)
+  mask = (torch.rand(6, 3) < 0.5).float()
+  ref_mask = torch.distributions.Bernoulli(logits=logits)
+  assert torch.allclose(d.mask_log_prob(d.mask_dist(o_t), mask), ref_mask.log_prob(mask).sum(-1))
+  assert torch.allclose(d.mask_dist(o_t).entropy().sum(-1), ref_mask.entropy().sum(-1))
+  # angles: Gaussian over u, summed over the locked joints only
+  u = torch.randn(6, 3)
+  mean = d.angle_actor(torch.cat([o_t, mask], -1))
+  ref = torch.distributions.Normal(mean, torch.full_like(mean, 0.7))
+  dist = d.angle_dist(o_t, mask)
+  assert torch.allclose(d.angle_log_prob(dist, u, mask), (ref.log_prob(u) * mask).sum(-1), atol=1e-6)
+  assert torch.allclose(d.angle_entropy(dist, mask), (ref.entropy() * mask).sum(-1), atol=1e-6)
+  # squashing maps into each joint's range and back
+  a = d.squash(u)
+  assert (a >= d.lo).all() and (a <= d.hi).all()
+  assert torch.allclose(d.unsquash(a), u, atol=1e-4)
+
+
+def test_control_log_prob_masks_locked_actuators():
+  """Actuators of locked joints leave the control tail's log-probability and entropy."""
+  from tensordict import TensorDict
+
+  obs = TensorDict({"state": torch.randn(4, 6), "task": torch.randn(4, 5), "design": torch.zeros(4, 4)}, batch_size=[4])
+  obs["design"][0, 0] = 1.0  # world 0 locks joint 0, which actuator 1 drives
+  actor = ControlActor(obs, {"actor": ["state", "task", "design"]}, "actor", 3, act_joint=[-1, 0, 1], num_locks=2,
+                       hidden_dims=[16], distribution_cfg={"class_name": "GaussianDistribution", "init_std": 0.5})
+  actions = actor(obs, stochastic_output=True)
+  normal = actor.distribution._distribution
+  per_dim = normal.log_prob(actions)
+  lp = actor.get_output_log_prob(actions)
+  assert torch.allclose(lp[0], per_dim[0, [0, 2]].sum())
+  assert torch.allclose(lp[1:], per_dim[1:].sum(-1))
+  assert torch.allclose(actor.output_entropy[0], normal.entropy()[0, [0, 2]].sum())
+
+
+class _FakeAlg(MultiTailPPO):
+  """MultiTailPPO's design machinery without PPO's control part."""
+
+  def __init__(self, design, num_envs, **kw):
+    self.device = "cpu"
+    self.design = design
+    self.num_envs = num_envs
+    self.eps_greedy, self.eps_start, self.eps_end = kw.get("eps_greedy", True), 0.05, 0.01
+    self.stage_opt, self.stage_opt_start_steps = kw.get("stage_opt", True), kw.get("start", 100)
+    self.total_steps = 1000
+    self.env_steps = 0
+
+
+def test_epsilon_greedy_rate_and_schedule():
+  d = _tails()
+  alg = _FakeAlg(d, 1)
+  n = 20000
+  _, greedy = alg.sample_design(torch.randn(n, 5), eps=0.3)
+  rate = greedy.float().mean().item()
+  assert abs(rate - 0.3) < 4 * math.sqrt(0.3 * 0.7 / n)
+  # greedy rows are uniform: the mask is a fair coin whatever the policy says
+  with torch.no_grad():
+    d.mask_actor[-1].bias.fill_(10.0)  # the policy always locks
+  new, greedy = alg.sample_design(torch.randn(n, 5), eps=0.5)
+  assert new["mask"][~greedy].mean().item() > 0.99
+  assert abs(new["mask"][greedy].mean().item() - 0.5) < 0.02
+  # linear decay from eps_start to eps_end over total_steps; off with the switch
+  assert alg.eps == pytest.approx(0.05)
+  alg.env_steps = 500
+  assert alg.eps == pytest.approx(0.03)
+  alg.env_steps = 5000
+  assert alg.eps == pytest.approx(0.01)
+  alg.eps_greedy = False
+  assert alg.eps == 0.0
+
+
+def test_angle_tail_frozen_until_stage_opt_start():
+  """Before stage_opt_start_steps the angle tail's parameters do not move; after, they do;
+  with --no-stage-opt they move from the start. The mask tail trains throughout."""
+  d = _tails()
+  alg = _FakeAlg(d, 8, start=100)
+  alg.clip_param, alg.value_loss_coef, alg.max_grad_norm, alg.is_multi_gpu = 0.2, 1.0, 1.0, False
+  alg.design_epochs, alg.design_mini_batches, alg.design_entropy_coef = 2, 2, 0.01
+  alg.mask_optimizer = torch.optim.Adam(list(d.mask_actor.parameters()) + list(d.mask_critic.parameters()), lr=1e-2)
+  alg.angle_optimizer = torch.optim.Adam(list(d.angle_actor.parameters()) + list(d.angle_critic.parameters()), lr=1e-2)
+  alg.buffer = DesignBuffer(32, 5, 3, "cpu")
+
+  def fill():
+    new, _ = alg.sample_design(torch.randn(16, 5))
+    alg.buffer.add(torch.ones(16, dtype=torch.bool), ret=torch.randn(16) * 10, **new)
+
+  def snapshot(m):
+    return [p.detach().clone() for p in m.parameters()]
+
+  def moved(before, m):
+    return any(not torch.equal(a, b) for a, b in zip(before, m.parameters()))
+
+  for steps, frozen in ((0, True), (99, True), (100, False)):
+    alg.env_steps = steps
+    assert alg.angle_frozen is frozen
+    fill()
+    a0, m0 = snapshot(d.angle_actor), snapshot(d.mask_actor)
+    alg._design_update("mask")
+    if not alg.angle_frozen:
+      alg._design_update("angle")
+    alg.buffer.clear()
+    assert moved(m0, d.mask_actor)
+    assert moved(a0, d.angle_actor) is (not frozen)
+  alg.stage_opt = False
+  alg.env_steps = 0
+  assert not alg.angle_frozen
+
+
+def test_design_target_is_the_episode_return():
+  """A synthetic episode: rewards r_t over T steps, then done. The finished design transition
+  carries R = sum_t gamma^t r_t (the design critics' target); an unfinished one is not used."""
+  d = _tails()
+  alg = _FakeAlg(d, 2)
+  alg.gamma = 0.9
+  alg.buffer = DesignBuffer(8, 5, 3, "cpu")
+  z = lambda *s: torch.zeros(2, *s)  # noqa: E731
+  alg.pending = {"o_t": z(5), "mask": z(3), "u": z(3), "logp_mask": z(), "logp_angle": z(), "v_mask": z(), "v_angle": z()}
+  alg._ret, alg._disc = z(), torch.ones(2)
+  rewards = [1.0, 2.0, -0.5, 3.0]
+  for t, r in enumerate(rewards):
+    done = torch.tensor([t == len(rewards) - 1, False])
+    alg._ret += alg._disc * torch.tensor([r, r])
+    alg._disc *= alg.gamma
+    alg.buffer.add(done, ret=alg._ret, **alg.pending)
+    alg._ret.masked_fill_(done, 0.0)
+    alg._disc.masked_fill_(done, 1.0)
+  expected = sum(0.9**t * r for t, r in enumerate(rewards))
+  assert alg.buffer.count.item() == 1
+  assert alg.buffer.ret[0].item() == pytest.approx(expected)
+  assert alg._ret[0].item() == 0.0 and alg._ret[1].item() == pytest.approx(expected)
+
+
+def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
+  """Two iterations with 8 worlds through train/primitive.py: a checkpoint and ONNX files
+  whose outputs onnxruntime reproduces from the torch modules."""
+  import onnxruntime as ort
+
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "8",
+         "--max-iterations", "2", "--device", "cpu", "--small", "--log-dir", str(tmp_path), "--run-name", "r"]
+  res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  out = tmp_path / "car-leg-stairs" / "r" / "subtask_0"
+  ckpt = out / "model_1.pt"
+  assert ckpt.exists() and not list(out.glob("*.tmp-*"))
+  meta = json.loads((out / "onnx" / "primitive.json").read_text())
+  assert meta["task"] == "car-leg-stairs" and len(meta["lockable_joints"]) == 20
+
+  # rebuild the torch modules from the checkpoint and compare with onnxruntime
+  from l2r_warp.export import AngleHead, ControlHead, MaskHead
+  from l2r_warp.env import make_env
+  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+  from tasks import get_task
+
+  task = get_task("car-leg-stairs")
+  e = make_env(task.id, 2, device="cpu")
+  cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128))
+  runner = PrimitiveRunner(e, cfg, log_dir=None, device="cpu")
+  runner.load(str(ckpt))
+  alg = runner.alg
+  rng = np.random.default_rng(0)
+  T, J, S = 75, 20, e.get_observations()["state"].shape[-1]
+  task_in = rng.normal(size=(4, T)).astype(np.float32)
+  mask_in = (rng.random((4, J)) < 0.5).astype(np.float32)
+  state_in = rng.normal(size=(4, S)).astype(np.float32)
+  design_in = np.concatenate([mask_in, rng.normal(size=(4, J)).astype(np.float32)], 1)
+  with torch.no_grad():
+    ref_mask = MaskHead(alg.design)(torch.from_numpy(task_in)).numpy()
+    ref_angle = AngleHead(alg.design)(torch.from_numpy(task_in), torch.from_numpy(mask_in)).numpy()
+    ref_ctrl = ControlHead(alg.get_policy())(*(torch.from_numpy(x) for x in (state_in, task_in, design_in))).numpy()
+  run = lambda f, feeds: ort.InferenceSession(str(out / "onnx" / f)).run(None, feeds)[0]  # noqa: E731
+  np.testing.assert_allclose(run("mask.onnx", {"task": task_in}), ref_mask, atol=1e-5)
+  np.testing.assert_allclose(run("angle.onnx", {"task": task_in, "mask": mask_in}), ref_angle, atol=1e-5)
+  np.testing.assert_allclose(run("control.onnx", {"state": state_in, "task": task_in, "design": design_in}), ref_ctrl,
+                             atol=1e-4)
+  # the exported deterministic configuration is the tails' output at the sub-task start
+  assert len(meta["deterministic_configuration"]["mask"]) == J
+
+
+@pytest.mark.parametrize("args,msg", [
+  (["--task", "nope"], "unknown task"),
+  (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),
+  (["--num-envs", "0"], "positive integer"),
+  (["--max-iterations", "-3"], "positive integer"),
+])
+def test_train_primitive_rejects_bad_input(args, msg):
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), *args], capture_output=True,
+                       text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=120)
+  assert res.returncode == 2 and msg in res.stderr

@@ -26,6 +26,21 @@ def lock_target(q: float, a: float, limited: int, lo: float, hi: float) -> float
   return q + d
 
 
+vec12 = wp.types.vector(12, float)
+
+
+@wp.func
+def set_lock(
+  eq_active_out: wp.array2d[bool], eq_data_out: wp.array2d[vec12], worldid: int, eq: int, locked: bool,
+  target: float, qpos0: float,
+):
+  """Switch world `worldid`'s lock constraint `eq` on or off, aimed at joint position `target`."""
+  eq_active_out[worldid, eq] = locked
+  data = eq_data_out[worldid, eq]
+  data[0] = target - qpos0
+  eq_data_out[worldid, eq] = data
+
+
 @wp.kernel(enable_backward=False)
 def apply_lock_kernel(
   # Locks:
@@ -44,7 +59,7 @@ def apply_lock_kernel(
   lock_angle_out: wp.array2d[float],
   trans_active_out: wp.array[int],
   eq_active_out: wp.array2d[bool],
-  eq_data_out: wp.array2d[wp.types.vector(12, float)],
+  eq_data_out: wp.array2d[vec12],
 ):
   worldid, j = wp.tid()
   if world_sel[worldid] == 0:
@@ -55,11 +70,7 @@ def apply_lock_kernel(
   locked = mask_in[worldid, j] > 0.5
   lock_mask_out[worldid, j] = wp.where(locked, 1.0, 0.0)
   lock_angle_out[worldid, j] = target
-  eq = lk_eq[j]
-  eq_active_out[worldid, eq] = locked
-  data = eq_data_out[worldid, eq]
-  data[0] = target - lk_qpos0[j]
-  eq_data_out[worldid, eq] = data
+  set_lock(eq_active_out, eq_data_out, worldid, lk_eq[j], locked, target, lk_qpos0[j])
   trans_active_out[worldid] = 0  # an explicit configuration cancels a transition in flight
 
 

@@ -16,7 +16,7 @@ the transition ends, `trans_ok` says whether it converged and `trans_steps` how 
 
 import warp as wp
 
-from kernels.lock import lock_target
+from kernels.lock import lock_target, set_lock, vec12
 
 
 @wp.kernel(enable_backward=False)
@@ -42,7 +42,7 @@ def start_transition_kernel(
   trans_steps_out: wp.array[int],
   trans_ok_out: wp.array[int],
   eq_active_out: wp.array2d[bool],
-  eq_data_out: wp.array2d[wp.types.vector(12, float)],
+  eq_data_out: wp.array2d[vec12],
 ):
   worldid, j = wp.tid()
   if world_sel[worldid] == 0:
@@ -55,15 +55,10 @@ def start_transition_kernel(
     target = lock_target(q, angle_in[worldid, j], lk_limited[j], rng[0], rng[1])
   trans_mask_out[worldid, j] = wp.where(locked, 1.0, 0.0)
   trans_target_out[worldid, j] = target
-  eq = lk_eq[j]
   engage_now = locked and lk_act[j] < 0
-  eq_active_out[worldid, eq] = engage_now
+  set_lock(eq_active_out, eq_data_out, worldid, lk_eq[j], engage_now, target, lk_qpos0[j])
   lock_mask_out[worldid, j] = wp.where(engage_now, 1.0, 0.0)
   lock_angle_out[worldid, j] = target
-  if engage_now:
-    data = eq_data_out[worldid, eq]
-    data[0] = target - lk_qpos0[j]
-    eq_data_out[worldid, eq] = data
   # every thread of this world writes the same values
   trans_active_out[worldid] = 1
   trans_steps_out[worldid] = 0
@@ -95,7 +90,7 @@ def transition_kernel(
   lock_mask_out: wp.array2d[float],
   lock_angle_out: wp.array2d[float],
   eq_active_out: wp.array2d[bool],
-  eq_data_out: wp.array2d[wp.types.vector(12, float)],
+  eq_data_out: wp.array2d[vec12],
 ):
   worldid = wp.tid()
   if trans_active_out[worldid] == 0:
@@ -113,13 +108,9 @@ def transition_kernel(
     return
   # engage the new configuration
   for j in range(nlock):
-    eq = lk_eq[j]
     locked = trans_mask_in[worldid, j] > 0.5
     target = trans_target_in[worldid, j]
-    eq_active_out[worldid, eq] = locked
-    data = eq_data_out[worldid, eq]
-    data[0] = target - lk_qpos0[j]
-    eq_data_out[worldid, eq] = data
+    set_lock(eq_active_out, eq_data_out, worldid, lk_eq[j], locked, target, lk_qpos0[j])
     lock_mask_out[worldid, j] = wp.where(locked, 1.0, 0.0)
     lock_angle_out[worldid, j] = target
   trans_active_out[worldid] = 0

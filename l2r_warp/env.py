@@ -44,6 +44,9 @@ def build_spec(task: TaskSpec) -> tuple[mujoco.MjSpec, dict, Media | None]:
   spec.option.integrator = _INTEGRATORS[task.sim.integrator]
   spec.option.gravity = [0.0, 0.0, -task.sim.gravity]
   task.map.add_to(spec)
+  task.map.add_water_visuals(spec)
+  # long maps make MuJoCo's extent huge; keep the near clip plane at robot scale for rendering
+  spec.stat.extent = 10.0
   starts = task.map.segment_starts()
   x0, z0 = task.map.x_start, starts[0][1]
   fluid = add_robot(spec, task.robot, pos=(x0, 0.0, z0 + task.robot.start_height))
@@ -52,7 +55,11 @@ def build_spec(task: TaskSpec) -> tuple[mujoco.MjSpec, dict, Media | None]:
   if task.sim.air is not None or water:
     rho, mu = task.sim.air if task.sim.air is not None else (0.0, 0.0)
     media = Media(air_density=rho, air_viscosity=mu, water=water)
-  spec.worldbody.add_light(pos=[0, 0, 30], dir=[0, 0, -1])
+  light = spec.worldbody.add_light(pos=[0, 0, 30], dir=[0, 0, -1])
+  light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+  light.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
+  spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                   rgb1=[0.6, 0.75, 0.9], rgb2=[0.1, 0.15, 0.25], width=256, height=256)
   return spec, fluid, media
 
 

@@ -188,8 +188,7 @@ def add_robot(spec: mujoco.MjSpec, robot: Robot, pos: Vec3 = (0.0, 0.0, 0.0), ya
         kw["density"] = g.density if g.density is not None else robot.density
       if g.friction is not None:
         kw["friction"] = list(g.friction) + [0.0] * (3 - len(g.friction))
-      if g.rgba is not None:
-        kw["rgba"] = list(g.rgba)
+      kw["rgba"] = list(g.rgba) if g.rgba is not None else [0.9, 0.45, 0.15, 1.0]
       kw["contype"] = g.contype if g.contype is not None else (ROBOT_CONTYPE | (1 if robot.self_collision else 0))
       kw["conaffinity"] = g.conaffinity if g.conaffinity is not None else (
         ROBOT_CONAFFINITY | (2 if robot.self_collision else 0))

@@ -244,6 +244,15 @@ class Map:
         rgba=[0.6, 0.6, 0.65, 1] if name.startswith("floor") else [0.8, 0.5, 0.4, 0.5],
       )
 
+  def add_water_visuals(self, spec: mujoco.MjSpec):
+    """Translucent boxes showing the water volumes (visual only: they collide with nothing and,
+    being static, feel no fluid force)."""
+    for i, w in enumerate(self.water()):
+      centre = [(a + b) / 2 for a, b in zip(w.lo, w.hi)]
+      half = [(b - a) / 2 for a, b in zip(w.lo, w.hi)]
+      spec.worldbody.add_geom(name=f"water/{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre, size=half, contype=0,
+                              conaffinity=0, group=1, rgba=[0.2, 0.45, 0.8, 0.35])
+
   def profiles(self) -> dict[str, np.ndarray]:
     """Ground, ceiling and water surface on x = x0 + i * resolution, i < n."""
     b, _, _, x_last = self._layout()

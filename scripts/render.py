@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""Offscreen rendering of one world of a task with a tracking camera (headless: OSMesa or EGL).
+
+  python scripts/render.py --task car-leg-stairs --config expert --out car.mp4
+  python scripts/render.py --task fly-walk-mount --subtask 1 --policy runs/.../subtask_1/onnx --out fly.mp4
+  python scripts/render.py --task wheel-leg --still docs/wheel-leg.png   # one wide picture
+
+--config expert: the sub-task's domain-expert configuration, actions from --action (constant);
+free: no locks. --policy DIR: an exported primitive (mask/angle/control ONNX files, run with
+onnxruntime, no torch model needed): its configuration and its control tail drive the robot.
+Needs `pip install -e .[render]` (imageio, imageio-ffmpeg) and libOSMesa (apt: libosmesa6) or EGL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+if os.environ["MUJOCO_GL"] == "osmesa":
+  os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--task", required=True)
+  p.add_argument("--subtask", type=int, default=0)
+  p.add_argument("--policy", default=None, help="directory with mask.onnx, angle.onnx, control.onnx")
+  p.add_argument("--config", choices=["expert", "free"], default="expert")
+  p.add_argument("--action", type=float, default=0.0, help="constant action without --policy")
+  p.add_argument("--seconds", type=float, default=None, help="default: the task's horizon")
+  p.add_argument("--out", default=None, help="video file (.mp4)")
+  p.add_argument("--still", default=None, help="write one wide PNG of the map and robot instead of a video")
+  p.add_argument("--width", type=int, default=640)
+  p.add_argument("--height", type=int, default=360)
+  p.add_argument("--fps", type=int, default=25)
+  args = p.parse_args(argv)
+  if not args.out and not args.still:
+    p.error("give --out FILE.mp4 or --still FILE.png")
+  return p, args
+
+
+def _camera(env, mjm, distance: float, elevation: float = -20.0, azimuth: float = 120.0):
+  import mujoco
+
+  cam = mujoco.MjvCamera()
+  cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+  cam.trackbodyid = 1  # the robot's root
+  cam.distance, cam.elevation, cam.azimuth = distance, elevation, azimuth
+  return cam
+
+
+def main(argv=None) -> int:
+  parser, args = parse_args(argv)
+  import mujoco
+  import numpy as np
+  import torch
+
+  from l2r_warp.env import make_env
+  from tasks import get_task, list_tasks
+
+  if args.task not in list_tasks():
+    parser.error(f"unknown task {args.task!r}; choose one of {list_tasks()}")
+  task = get_task(args.task)
+  if not 0 <= args.subtask < len(task.subtasks):
+    parser.error(f"--subtask must be in [0, {len(task.subtasks)})")
+  env = make_env(task, 1, device="cpu", subtask=args.subtask)
+  sim = env.sim
+  mjm, mjd = sim.mjm, mujoco.MjData(sim.mjm)
+  J = sim.num_locks
+
+  sessions = None
+  if args.policy:
+    import onnxruntime as ort
+
+    sessions = {k: ort.InferenceSession(os.path.join(args.policy, f"{k}.onnx")) for k in ("mask", "angle", "control")}
+    o_t = env.get_observations()["task"].numpy()
+    mask = (sessions["mask"].run(None, {"task": o_t})[0] > 0.5).astype(np.float32)
+    angles = sessions["angle"].run(None, {"task": o_t, "mask": mask})[0]
+    env.set_configuration(torch.from_numpy(mask > 0.5), torch.from_numpy(angles))
+  elif args.config == "expert":
+    env.set_expert_configuration(args.subtask)
+  size = float(mjm.stat.extent)
+  pts = sim.xpos[0, 1:].numpy()
+  robot_size = max(0.1, float(np.linalg.norm(pts.max(0) - pts.min(0))))  # the robot's span
+  renderer = mujoco.Renderer(mjm, height=args.height, width=args.width)
+
+  def frame(distance, elevation=-20.0, azimuth=120.0):
+    mjd.qpos[:] = sim.qpos[0].numpy()
+    mjd.qvel[:] = sim.qvel[0].numpy()
+    mujoco.mj_forward(mjm, mjd)
+    renderer.update_scene(mjd, camera=_camera(env, mjm, distance, elevation, azimuth))
+    return renderer.render()
+
+  if args.still:
+    import imageio.v2 as imageio
+
+    for _ in range(5):
+      env.step(torch.full((1, env.num_actions), args.action))
+    img = frame(distance=5 * robot_size, elevation=-35.0, azimuth=60.0)
+    os.makedirs(os.path.dirname(os.path.abspath(args.still)), exist_ok=True)
+    tmp = args.still + ".tmp.png"
+    imageio.imwrite(tmp, img, format="png")
+    os.replace(tmp, args.still)
+    renderer.close()
+    print(f"wrote {args.still} ({size:.0f} m extent)")
+    return 0
+
+  import imageio.v2 as imageio
+
+  seconds = args.seconds or task.horizon
+  steps = int(round(seconds / env.dt))
+  every = max(1, int(round(1.0 / (args.fps * env.dt))))
+  tmp = args.out + ".tmp.mp4"
+  writer = imageio.get_writer(tmp, fps=max(1, round(1.0 / (env.dt * every))), macro_block_size=1)
+  try:
+    obs = env.get_observations()
+    for i in range(steps):
+      if sessions is not None:
+        a = sessions["control"].run(None, {k: obs[k].numpy() for k in ("state", "task", "design")})[0]
+        action = torch.from_numpy(np.clip(a, -1, 1))
+      else:
+        action = torch.full((1, env.num_actions), args.action)
+      obs, _, dones, _ = env.step(action)
+      if i % every == 0:
+        writer.append_data(frame(distance=3 * robot_size, elevation=-20.0, azimuth=60.0))
+  finally:
+    writer.close()
+    renderer.close()
+  os.replace(tmp, args.out)
+  print(f"wrote {args.out}: {steps} steps, S = {env.last_episode_S.item() if dones.item() else ((sim.qpos[0, 0].item() - env.x_map_start) / env.L_map):.3f}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

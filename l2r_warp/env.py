@@ -16,7 +16,7 @@ from tensordict import TensorDict
 
 from l2r_warp.media import Media
 from l2r_warp.robot import add_robot
-from l2r_warp.sim import Simulator, default_device
+from l2r_warp.sim import Simulator, TransitionConfig, default_device
 from l2r_warp.task import TaskSpec
 
 _INTEGRATORS = {
@@ -76,6 +76,8 @@ class ReconfigEnv(VecEnv):
       spec, self.num_envs, device=self.device, media=media, lockable=task.robot.lockable,
       decimation=task.sim.decimation, fluid_coeffs=fluid or None, power_limits=task.robot.power_limits,
       njmax=task.sim.njmax, nconmax=task.sim.nconmax,
+      transition=TransitionConfig(kp=task.scheduler.kp, kd=task.scheduler.kd, tol_q=task.scheduler.tol_q,
+                                  tol_v=task.scheduler.tol_v, max_steps=task.scheduler.max_steps),
     )
     sim = self.sim
     dev = sim.torch_device
@@ -174,6 +176,9 @@ class ReconfigEnv(VecEnv):
 
   def set_configuration(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
     self.sim.set_configuration(mask, angles, env_ids, validate=validate, env_mask=env_mask)
+
+  def start_transition(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
+    self.sim.start_transition(mask, angles, env_ids, validate=validate, env_mask=env_mask)
 
   def configuration_tensors(self, config) -> tuple[torch.Tensor, torch.Tensor]:
     """(mask [J] bool, angles [J]) of a `Configuration` in the lockable order."""

@@ -48,17 +48,16 @@ def latest_checkpoint(run_dir: str) -> str | None:
   return max(found)[1] if found else None
 
 
-class PrimitiveRunner(OnPolicyRunner):
-  def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-    per_it = self.cfg["num_steps_per_env"] * self.env.num_envs
-    self.alg.total_steps = self.alg.env_steps + num_learning_iterations * per_it
-    super().learn(num_learning_iterations, init_at_random_ep_len)
+class AtomicRunner(OnPolicyRunner):
+  """OnPolicyRunner whose checkpoints are atomic and carry the training config; `resume`."""
 
   def save(self, path: str, infos: dict | None = None) -> None:
     """Atomic: written to a temporary name, then renamed; never a half-written checkpoint."""
     saved = self.alg.save()
     saved["iter"] = self.current_learning_iteration
-    saved["infos"] = infos
+    saved["infos"] = {"train_cfg": self.cfg, "task": self.env.cfg.id, "subtask": getattr(self.env, "subtask", None),
+                      "interval": getattr(self.env, "interval", None),
+                      **(infos or {})}
     tmp = f"{path}.tmp-{os.getpid()}"
     torch.save(saved, tmp)
     os.replace(tmp, path)
@@ -71,3 +70,14 @@ class PrimitiveRunner(OnPolicyRunner):
     self.load(path)
     self.current_learning_iteration += 1
     return path
+
+
+class PrimitiveRunner(AtomicRunner):
+  def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    per_it = self.cfg["num_steps_per_env"] * self.env.num_envs
+    self.alg.total_steps = self.alg.env_steps + num_learning_iterations * per_it
+    super().learn(num_learning_iterations, init_at_random_ep_len)
+
+
+class SchedulerRunner(AtomicRunner):
+  """rsl-rl's runner over a SchedulerEnv (PPO with the categorical distribution)."""

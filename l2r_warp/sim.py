@@ -540,11 +540,12 @@ class Simulator:
     with self._scoped():
       launch_apply_lock(self, self._world_sel, self._cfg_mask, self._cfg_angle)
 
-  def start_transition(self, mask, angles, env_ids=None, validate: bool = True):
+  def start_transition(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
     """Release the locks of worlds `env_ids` and drive their joints to the new configuration
     with the PD transition controller; the new locks engage when it converges (see
-    `transition_active`, `transition_steps`, `transition_ok`)."""
-    self._stage_configuration(mask, angles, env_ids, validate)
+    `transition_active`, `transition_steps`, `transition_ok`). With `env_mask` as in
+    set_configuration."""
+    self._stage_configuration(mask, angles, env_ids, validate, env_mask)
     with self._scoped():
       launch_start_transition(self, self._world_sel, self._cfg_mask, self._cfg_angle)
 

@@ -65,6 +65,22 @@ class TerminationParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class SchedulerParams:
+  """The scheduler (paper Sec. 5): it picks a configuration every `interval` control steps; a
+  switch costs `switch_penalty` once and runs the PD transition controller with these gains
+  (N m / rad, N m s / rad), tolerances and time limit (physics steps)."""
+
+  interval: int = 25
+  switch_penalty: float = 1.0
+  kp: float = 300.0
+  kd: float = 20.0
+  tol_q: float = 0.1
+  tol_v: float = 1.0
+  max_steps: int = 1000
+  lookahead: float = 2.0  # the heuristic scheduler looks this far ahead (m)
+
+
+@dataclasses.dataclass(frozen=True)
 class ObsParams:
   """The terrain profile o_t: ground, ceiling and water surface at `count` points spaced
   `spacing` from x - behind, relative to the base height."""
@@ -107,6 +123,7 @@ class TaskSpec:
   reward: RewardParams = RewardParams()
   termination: TerminationParams = TerminationParams()
   obs: ObsParams = ObsParams()
+  scheduler: SchedulerParams = SchedulerParams()
   start_y: float = 0.0  # start y ~ U(-start_y, start_y)
   start_yaw: float = 0.0  # start yaw ~ U(-start_yaw, start_yaw) (rad)
   notes: str = ""

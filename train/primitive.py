@@ -17,30 +17,14 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
-def positive(v: str) -> int:
-  try:
-    iv = int(v)
-  except ValueError:
-    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v!r}") from None
-  if iv < 1:
-    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
-  return iv
-
-
 def build_parser() -> argparse.ArgumentParser:
+  from l2r_warp.cli import add_common
+
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--task", default=None, help="task id (default: the registry's default task)")
+  add_common(p)
   g = p.add_mutually_exclusive_group()
   g.add_argument("--subtask", type=int, default=None, help="sub-task index (default 0)")
   g.add_argument("--all-subtasks", action="store_true", help="train the K primitives of the task")
-  p.add_argument("--num-envs", type=positive, default=4096)
-  p.add_argument("--device", default=None, help="default: cuda:0 when available, else cpu")
-  p.add_argument("--max-iterations", type=positive, default=500)
-  p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--log-dir", default="runs")
-  p.add_argument("--run-name", default=None, help="default: a timestamp")
-  p.add_argument("--num-steps-per-env", type=positive, default=24)
-  p.add_argument("--save-interval", type=positive, default=50)
   p.add_argument("--no-eps-greedy", action="store_true", help="ablation: no epsilon-greedy design exploration")
   p.add_argument("--no-stage-opt", action="store_true", help="ablation: train the angle tail from the start")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
@@ -79,25 +63,21 @@ def train_one(args, task, subtask: int, run_dir: str):
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
-  from tasks import DEFAULT_TASK, get_task, list_tasks
+  from l2r_warp.cli import resolve_task
 
-  task_id = args.task or DEFAULT_TASK
-  if task_id not in list_tasks():
-    parser.error(f"unknown task {task_id!r}; choose one of {list_tasks()}")
-  task = get_task(task_id)
+  task = resolve_task(parser, args)
   K = len(task.subtasks)
   if args.subtask is not None and not 0 <= args.subtask < K:
-    parser.error(f"--subtask must be in [0, {K}) for {task_id} (its sub-tasks: {[s.name for s in task.subtasks]})")
-  if args.device is not None and not (args.device == "cpu" or args.device.startswith("cuda")):
-    parser.error(f"--device must be cpu or cuda[:N], got {args.device!r}")
+    parser.error(f"--subtask must be in [0, {K}) for {task.id} (its sub-tasks: {[s.name for s in task.subtasks]})")
   if args.resume and args.run_name is None:
     parser.error("--resume needs --run-name (the run to continue)")
-  run = args.run_name or time.strftime("%Y%m%d-%H%M%S")
-  run_dir = os.path.join(args.log_dir, task_id, run)
-  subtasks = range(K) if args.all_subtasks else [args.subtask or 0]
-  for i in subtasks:
-    train_one(args, task, i, run_dir)
+  run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
+  train_all(args, task, run_dir, range(K) if args.all_subtasks else [args.subtask or 0])
   return 0
+
+
+def train_all(args, task, run_dir: str, subtasks) -> list[str]:
+  return [train_one(args, task, i, run_dir) for i in subtasks]
 
 
 if __name__ == "__main__":

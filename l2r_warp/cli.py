@@ -1,0 +1,41 @@
+"""Shared command-line flags of the train/ and scripts/ entry points, and their validation
+(bad input: a clear message and exit code 2, via argparse)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def positive(v: str) -> int:
+  try:
+    iv = int(v)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v!r}") from None
+  if iv < 1:
+    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+  return iv
+
+
+def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations: int = 500):
+  p.add_argument("--task", default=None, help="task id (default: the registry's default task)")
+  p.add_argument("--num-envs", type=positive, default=num_envs)
+  p.add_argument("--device", default=None, help="default: cuda:0 when available, else cpu")
+  p.add_argument("--max-iterations", type=positive, default=max_iterations)
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--log-dir", default="runs")
+  p.add_argument("--run-name", default=None, help="default: a timestamp")
+  p.add_argument("--num-steps-per-env", type=positive, default=24)
+  p.add_argument("--save-interval", type=positive, default=50)
+
+
+def resolve_task(p: argparse.ArgumentParser, args):
+  """Validates --task and --device; returns the TaskSpec."""
+  from tasks import DEFAULT_TASK, get_task, list_tasks
+
+  task_id = args.task or DEFAULT_TASK
+  if task_id not in list_tasks():
+    p.error(f"unknown task {task_id!r}; choose one of {list_tasks()}")
+  if args.device is not None and not (args.device == "cpu" or args.device.startswith("cuda")):
+    p.error(f"--device must be cpu or cuda[:N], got {args.device!r}")
+  args.task = task_id
+  return get_task(task_id)

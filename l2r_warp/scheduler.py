@@ -1,0 +1,279 @@
+"""The hierarchical scheduler over frozen primitives (paper Sec. 5).
+
+- `load_primitives(run_dir, env)`: the K trained primitives of a task (subtask_<i>/model_*.pt),
+  frozen, with their deterministic configurations C_i = (mask p > 0.5, angles = squashed means)
+  taken at their sub-task's start.
+- `SchedulerEnv`: an rsl-rl VecEnv whose action is a configuration index, chosen every
+  `interval` (M) control steps from the global observation (map progress, terrain ahead, the
+  robot's state, the current configuration, whether a transition runs). Choosing a different
+  configuration releases the locks, runs the PD transition controller, then engages the new
+  locks; the chosen primitive's control tail drives the robot. A switch costs `switch_penalty`
+  once: R = R_locomotion - R_penalty.
+- `CategoricalDistribution`: the discrete distribution rsl-rl 5.5 lacks, resolved by name.
+- `HeuristicScheduler`: the ablation's rule, the primitive of the sub-terrain ahead.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import torch
+import torch.nn as nn
+from rsl_rl.env import VecEnv
+from rsl_rl.modules.distribution import Distribution
+from tensordict import TensorDict
+
+from l2r_warp.env import ReconfigEnv
+from l2r_warp.primitive import ControlActor, DesignTails, joint_ranges
+from l2r_warp.runner import latest_checkpoint
+
+
+# ---------------------------------------------------------------------------------- distribution
+class _ArgmaxModule(nn.Module):
+  def forward(self, logits):
+    return torch.argmax(logits, dim=-1, keepdim=True).float()
+
+
+class CategoricalDistribution(Distribution):
+  """Categorical over `output_dim` choices; actions are [N, 1] float indices (rsl-rl's storage
+  holds float actions). Use as distribution_cfg {"class_name":
+  "l2r_warp.scheduler:CategoricalDistribution"} with the model's output_dim = K."""
+
+  def __init__(self, output_dim: int) -> None:
+    super().__init__(output_dim)
+    self.num_choices = output_dim
+    self._dist: torch.distributions.Categorical | None = None
+
+  def update(self, mlp_output: torch.Tensor) -> None:
+    self._dist = torch.distributions.Categorical(logits=mlp_output)
+
+  def sample(self) -> torch.Tensor:
+    return self._dist.sample().unsqueeze(-1).float()
+
+  def deterministic_output(self, mlp_output: torch.Tensor) -> torch.Tensor:
+    return torch.argmax(mlp_output, dim=-1, keepdim=True).float()
+
+  def as_deterministic_output_module(self) -> nn.Module:
+    return _ArgmaxModule()
+
+  @property
+  def input_dim(self) -> int:
+    return self.num_choices
+
+  @property
+  def mean(self) -> torch.Tensor:
+    return self._dist.probs
+
+  @property
+  def std(self) -> torch.Tensor:
+    p = self._dist.probs
+    return (p * (1 - p)).sqrt()
+
+  @property
+  def entropy(self) -> torch.Tensor:
+    return self._dist.entropy()
+
+  @property
+  def params(self) -> tuple[torch.Tensor, ...]:
+    return (self._dist.logits,)
+
+  def log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
+    return self._dist.log_prob(outputs.squeeze(-1).long())
+
+  def kl_divergence(self, old_params, new_params) -> torch.Tensor:
+    old = torch.distributions.Categorical(logits=old_params[0])
+    new = torch.distributions.Categorical(logits=new_params[0])
+    return torch.distributions.kl_divergence(old, new)
+
+  def init_mlp_weights(self, mlp: nn.Module) -> None:
+    last = [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
+    with torch.no_grad():
+      last.weight.mul_(0.01)
+      last.bias.zero_()
+
+
+# ---------------------------------------------------------------------------------- primitives
+class Primitive(nn.Module):
+  """A frozen primitive: its control tail and its deterministic configuration."""
+
+  def __init__(self, actor: ControlActor, mask: torch.Tensor, angles: torch.Tensor, subtask: int, path: str):
+    super().__init__()
+    self.actor = actor.eval()
+    for p in self.parameters():
+      p.requires_grad_(False)
+    self.register_buffer("mask", mask)
+    self.register_buffer("angles", angles)
+    self.subtask, self.path = subtask, path
+
+  @torch.no_grad()
+  def control(self, obs: TensorDict) -> torch.Tensor:
+    return self.actor(obs)  # deterministic mean
+
+
+def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
+  ckpt = torch.load(path, map_location=env.sim.torch_device, weights_only=False)
+  cfg = (ckpt.get("infos") or {}).get("train_cfg")
+  if cfg is None:
+    raise ValueError(f"{path} has no train_cfg: not a checkpoint written by PrimitiveRunner")
+  obs = env.get_observations()
+  sim = env.sim
+  a_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
+  actor = ControlActor(obs, cfg["obs_groups"], "actor", env.num_actions, act_joint=sim.act_lock.tolist(),
+                       num_locks=sim.num_locks, **a_cfg).to(sim.torch_device)
+  actor.load_state_dict(ckpt["actor_state_dict"])
+  d_cfg = cfg["algorithm"].get("design_cfg", {})
+  design = DesignTails(obs["task"].shape[-1], joint_ranges(sim), hidden=d_cfg.get("hidden_dims", (512, 512, 512)),
+                       activation=d_cfg.get("activation", "elu")).to(sim.torch_device)
+  design.load_state_dict(ckpt["design_state_dict"])
+  # the configuration is the design tails' output at the primitive's sub-task start
+  with torch.no_grad():
+    mask, angles = design.deterministic(_subtask_start_obs(env, subtask))
+  return Primitive(actor, mask[0], angles[0], subtask, path)
+
+
+def _subtask_start_obs(env: ReconfigEnv, subtask: int) -> torch.Tensor:
+  """o_t of a robot standing at the sub-task's start (the terrain profile there)."""
+  o = env.task.obs
+  x = env._subtask_x[subtask].view(1, 1)
+  z = env.ground(x.view(1)) + env.task.robot.start_height
+  xs = x + env._obs_offsets[None, :]
+  terrain = torch.cat([env.ground(xs) - z, env.ceiling(xs) - z, env.surface(xs) - z], dim=1)
+  return terrain.clamp(-o.clip, o.clip)
+
+
+def load_primitives(run_dir: str, env: ReconfigEnv) -> list[Primitive]:
+  dirs = sorted(glob.glob(os.path.join(run_dir, "subtask_*")), key=lambda p: int(p.rsplit("_", 1)[1]))
+  if not dirs:
+    raise FileNotFoundError(f"no subtask_<i>/ directories with primitives in {run_dir}")
+  prims = []
+  for d in dirs:
+    path = latest_checkpoint(d)
+    if path is None:
+      raise FileNotFoundError(f"no model_*.pt checkpoint in {d}")
+    prims.append(load_primitive(path, env, int(d.rsplit("_", 1)[1])))
+  return prims
+
+
+# ---------------------------------------------------------------------------------- environment
+class SchedulerEnv(VecEnv):
+  """Macro steps of M control steps over a ReconfigEnv that starts at the map's start."""
+
+  def __init__(self, env: ReconfigEnv, primitives: list[Primitive], interval: int | None = None,
+               switch_penalty: float | None = None, initial: int = 0):
+    if env.subtask not in (None, 0):
+      raise ValueError("the scheduler runs the whole map: build its ReconfigEnv with subtask=None")
+    self.env = env
+    self.cfg = env.task
+    self.device = env.device
+    self.num_envs = env.num_envs
+    self.primitives = nn.ModuleList(primitives)
+    self.K = len(primitives)
+    if self.K < 1:
+      raise ValueError("the scheduler needs at least one primitive")
+    sp = env.task.scheduler
+    self.interval = int(interval or sp.interval)
+    if self.interval < 1:
+      raise ValueError(f"interval must be >= 1, got {self.interval}")
+    self.switch_penalty = float(sp.switch_penalty if switch_penalty is None else switch_penalty)
+    self.num_actions = 1
+    self.max_episode_length = -(-env.max_episode_length // self.interval)
+    dev = env.sim.torch_device
+    self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
+    self.masks = torch.stack([p.mask for p in primitives])  # [K, J]
+    self.angles = torch.stack([p.angles for p in primitives])
+    if not 0 <= initial < self.K:
+      raise ValueError(f"initial configuration must be in [0, {self.K}), got {initial}")
+    self.initial = int(initial)
+    self.current = torch.full((self.num_envs,), self.initial, dtype=torch.long, device=dev)
+    self.switches = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
+    self.last_switch_x = torch.full((self.num_envs,), float("nan"), device=dev)
+    env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
+    self._obs = env.get_observations()
+
+  def get_observations(self) -> TensorDict:
+    e, o = self.env, self._obs
+    x = e.sim.qpos[:, :1]
+    progress = (x - e.x_map_start) / e.L_map
+    onehot = torch.nn.functional.one_hot(self.current, self.K).float()
+    trans = e.sim.transition_active.float()[:, None]
+    glob_obs = torch.cat([progress, o["task"], o["state"], onehot, trans], dim=1)
+    return TensorDict({"policy": glob_obs}, batch_size=[self.num_envs], device=e.sim.torch_device)
+
+  @torch.no_grad()
+  def _controls(self, obs: TensorDict) -> torch.Tensor:
+    acts = torch.stack([p.control(obs) for p in self.primitives])  # [K, N, nu]
+    return acts.gather(0, self.current.view(1, -1, 1).expand(1, -1, acts.shape[-1]))[0]
+
+  def select(self, choice: torch.Tensor) -> torch.Tensor:
+    """Apply configuration choices [N] (long); returns the bool mask of worlds that switched."""
+    e = self.env
+    choice = choice.long().clamp(0, self.K - 1)
+    switch = choice != self.current
+    self.current = torch.where(switch, choice, self.current)
+    e.start_transition(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=switch)
+    self.switches += switch.long()
+    self.last_switch_x = torch.where(switch, e.sim.qpos[:, 0], self.last_switch_x)
+    return switch
+
+  def step(self, actions: torch.Tensor):
+    e = self.env
+    switch = self.select(actions.view(-1))
+    self.last_switched = switch
+    total = -self.switch_penalty * switch.float()
+    done_any = torch.zeros(self.num_envs, dtype=torch.bool, device=total.device)
+    time_out = torch.zeros_like(done_any)
+    extras = {}
+    for _ in range(self.interval):
+      act = self._controls(self._obs)
+      self._obs, rew, dones, extras = e.step(act)
+      alive = ~done_any
+      total = total + torch.where(alive, rew, torch.zeros_like(rew))
+      time_out |= alive & extras["time_outs"]
+      done_any |= dones.bool()
+    self.episode_length_buf += 1
+    self.episode_length_buf.masked_fill_(done_any, 0)
+    # a world that ended restarts at the map's start in the initial configuration
+    restart = done_any
+    self.current = torch.where(restart, torch.full_like(self.current, self.initial), self.current)
+    e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=restart)
+    self.switches.masked_fill_(restart, 0)
+    log = dict(extras.get("log", {}))
+    log["/switches"] = self.switches.float().mean()
+    log["/switch_rate"] = switch.float().mean()
+    return self.get_observations(), total, done_any.long(), {"time_outs": time_out, "log": log}
+
+
+class HeuristicScheduler:
+  """Picks the primitive of the sub-task whose sub-terrain lies `lookahead` metres ahead."""
+
+  def __init__(self, sched_env: SchedulerEnv, lookahead: float | None = None):
+    e = sched_env.env
+    self.env = sched_env
+    self.lookahead = e.task.scheduler.lookahead if lookahead is None else lookahead
+    starts = torch.tensor([float(x) for x in e._subtask_x.tolist()], device=e.sim.torch_device)
+    order = torch.argsort(starts)
+    self.starts, self.order = starts[order], order
+    self.by_subtask = {p.subtask: k for k, p in enumerate(sched_env.primitives)}
+
+  def __call__(self, obs=None) -> torch.Tensor:
+    x = self.env.env.sim.qpos[:, 0] + self.lookahead
+    idx = (torch.searchsorted(self.starts, x, right=True) - 1).clamp(min=0)
+    sub = self.order[idx]
+    table = torch.tensor([self.by_subtask.get(i, 0) for i in range(len(self.starts))], device=x.device)
+    return table[sub].float().unsqueeze(-1)
+
+
+def scheduler_train_cfg(num_steps_per_env: int = 24, save_interval: int = 50, learning_rate: float = 3e-4,
+                        entropy_coef: float = 0.01, hidden=(1024, 1024)) -> dict:
+  """PPO for the scheduler (Tab. 5: 1024 x 1024, ReLU) with the categorical distribution."""
+  return {
+    "num_steps_per_env": num_steps_per_env, "save_interval": save_interval, "logger": "tensorboard",
+    "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+    "algorithm": {"class_name": "PPO", "learning_rate": learning_rate, "entropy_coef": entropy_coef,
+                  "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95,
+                  "value_loss_coef": 1.0, "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01},
+    "actor": {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "relu", "obs_normalization": True,
+              "distribution_cfg": {"class_name": "l2r_warp.scheduler:CategoricalDistribution"}},
+    "critic": {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "relu", "obs_normalization": True},
+  }

@@ -1,0 +1,128 @@
+"""The scheduler: categorical distribution, switching penalty and transition, the decision
+interval, and a tiny end-to-end pipeline through train/pipeline.py and scripts/evaluate.py."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from l2r_warp import make_env
+from l2r_warp.primitive import ControlActor
+from l2r_warp.scheduler import CategoricalDistribution, HeuristicScheduler, Primitive, SchedulerEnv
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+
+
+def test_categorical_distribution_matches_torch():
+  d = CategoricalDistribution(4)
+  logits = torch.randn(5, 4)
+  d.update(logits)
+  ref = torch.distributions.Categorical(logits=logits)
+  a = d.sample()
+  assert a.shape == (5, 1) and a.dtype == torch.float32
+  assert torch.allclose(d.log_prob(a), ref.log_prob(a.squeeze(-1).long()))
+  assert torch.allclose(d.entropy, ref.entropy())
+  assert torch.equal(d.deterministic_output(logits), logits.argmax(-1, keepdim=True).float())
+  other = torch.randn(5, 4)
+  kl = d.kl_divergence((logits,), (other,))
+  assert torch.allclose(kl, torch.distributions.kl_divergence(ref, torch.distributions.Categorical(logits=other)))
+  assert (d.kl_divergence((logits,), (logits,)).abs() < 1e-6).all()
+
+
+def _sched(interval=3, penalty=1000.0):
+  env = make_env("car-leg-narrow", 2, device="cpu")
+  obs = env.get_observations()
+  sim = env.sim
+  prims = []
+  for k, cfg in enumerate(["plane", "lane"]):
+    torch.manual_seed(k)
+    actor = ControlActor(obs, {"actor": ["state", "task", "design"]}, "actor", env.num_actions,
+                         act_joint=sim.act_lock.tolist(), num_locks=sim.num_locks, hidden_dims=[16],
+                         distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
+    mask, angles = env.configuration_tensors(env.task.subtasks[k].expert)
+    prims.append(Primitive(actor, mask.float(), angles, k, f"fake{k}"))
+  return SchedulerEnv(env, prims, interval=interval, switch_penalty=penalty)
+
+
+def test_switch_costs_the_penalty_once_and_runs_the_transition():
+  s = _sched()
+  e = s.env
+  J = e.sim.num_locks
+  assert torch.equal(e.sim.lock_mask[0], s.masks[0])
+  # no switch: no penalty (rewards are locomotion only: far above -1000)
+  _, rew, _, _ = s.step(torch.zeros(2, 1))
+  assert (rew > -500).all()
+  # world 0 switches to configuration 1, world 1 stays
+  _, rew, _, extras = s.step(torch.tensor([[1.0], [0.0]]))
+  assert rew[0].item() < -500 and rew[1].item() > -500
+  assert s.switches.tolist() == [1, 0]
+  assert e.sim.transition_steps[0].item() > 0 or not bool(e.sim.transition_active[0])
+  # choosing it again is no switch: no second penalty
+  _, rew, _, _ = s.step(torch.tensor([[1.0], [0.0]]))
+  assert (rew > -500).all() and s.switches.tolist() == [1, 0]
+  for _ in range(40):  # the transition ends and configuration 1's locks engage
+    if not bool(e.sim.transition_active[0]):
+      break
+    s.step(torch.tensor([[1.0], [0.0]]))
+  assert not bool(e.sim.transition_active[0])
+  assert torch.equal(e.sim.lock_mask[0, :J], s.masks[1])
+  assert torch.equal(e.sim.lock_mask[1, :J], s.masks[0])
+
+
+def test_scheduler_acts_every_interval_steps():
+  s = _sched(interval=4)
+  before = s.env.episode_length_buf.clone()
+  obs, _, _, _ = s.step(torch.zeros(2, 1))
+  assert (s.env.episode_length_buf - before).tolist() == [4, 4]
+  assert s.max_episode_length == -(-s.env.max_episode_length // 4)
+  K = 2
+  assert obs["policy"].shape == (2, 1 + 75 + s.env.get_observations()["state"].shape[-1] + K + 1)
+
+
+def test_heuristic_picks_the_primitive_of_the_terrain_ahead():
+  s = _sched()
+  h = HeuristicScheduler(s, lookahead=2.0)
+  e = s.env
+  lane_x = e._subtask_x[1].item() + 3.0  # the lane sub-task starts 3 m before the lane
+  q = e.sim.qpos.clone()
+  q[0, 0], q[1, 0] = e._subtask_x[0].item() + 1.0, lane_x
+  e.sim.reset(qpos=q)
+  assert h().view(-1).tolist() == [0.0, 1.0]
+
+
+def test_tiny_pipeline_and_evaluation(tmp_path):
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
+         "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
+         "--log-dir", str(tmp_path), "--run-name", "p"]
+  res = subprocess.run(run, capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+  rd = tmp_path / "car-leg-narrow" / "p"
+  assert (rd / "subtask_0" / "model_0.pt").exists() and (rd / "subtask_1" / "model_0.pt").exists()
+  assert (rd / "scheduler" / "model_0.pt").exists()
+  for mode in ("hierarchy", "heuristic", "primitive"):
+    out = tmp_path / f"{mode}.json"
+    ev = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow", "--policy", str(rd),
+          "--mode", mode, "--episodes", "2", "--seeds", "0", "1", "--seconds", "1.2", "--interval", "3", "--device", "cpu",
+          "--json", str(out)]
+    res = subprocess.run(ev, capture_output=True, text=True, env=env, timeout=900)
+    assert res.returncode == 0, res.stderr[-2000:]
+    data = json.loads(out.read_text())
+    assert data["mode"] == mode and set(data["seeds"]) == {"0", "1"}
+    assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
+    if mode == "primitive":
+      assert data["seeds"]["0"]["switches"] == [0, 0]
+
+
+def test_scheduler_cli_rejects_bad_input(tmp_path):
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
+                        "--primitives", str(tmp_path / "missing")], capture_output=True, text=True, env=env, timeout=120)
+  assert res.returncode == 2 and "is not a directory" in res.stderr
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--num-envs", "-1"],
+                       capture_output=True, text=True, env=env, timeout=120)
+  assert res.returncode == 2 and "positive integer" in res.stderr

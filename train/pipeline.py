@@ -1,0 +1,45 @@
+#!/usr/bin/env python3
+"""The whole method on one task: the K primitives (one after another), then the scheduler,
+with logs and checkpoints in one run directory <log-dir>/<task>/<run>/.
+
+  python train/pipeline.py --task car-leg-stairs --num-envs 4096 --max-iterations 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def main(argv=None) -> int:
+  from l2r_warp.cli import add_common, positive, resolve_task
+
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  add_common(p)
+  p.add_argument("--scheduler-iterations", type=positive, default=None, help="default: --max-iterations")
+  p.add_argument("--interval", type=positive, default=None)
+  p.add_argument("--switch-penalty", type=float, default=None)
+  p.add_argument("--no-eps-greedy", action="store_true")
+  p.add_argument("--no-stage-opt", action="store_true")
+  p.add_argument("--small", action="store_true")
+  args = p.parse_args(argv)
+  task = resolve_task(p, args)
+  args.resume = False
+  import primitive as prim_cli
+  import scheduler as sched_cli
+
+  run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
+  prim_cli.train_all(args, task, run_dir, range(len(task.subtasks)))
+  args.max_iterations = args.scheduler_iterations or args.max_iterations
+  sched_cli.train_scheduler(args, task, run_dir, os.path.join(run_dir, "scheduler"))
+  print(f"[pipeline] {task.id}: primitives and scheduler in {run_dir}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

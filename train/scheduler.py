@@ -1,0 +1,79 @@
+#!/usr/bin/env python3
+"""Train the scheduler over a task's K frozen primitives.
+
+  python train/scheduler.py --task car-leg-stairs --primitives runs/car-leg-stairs/RUN --num-envs 4096
+
+--primitives is a run directory holding subtask_<i>/model_*.pt (from train/primitive.py
+--all-subtasks). Writes <primitives>/scheduler/ (or <log-dir>/<task>/<run>/scheduler with
+--run-name): tensorboard logs and model_<it>.pt checkpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+
+def build_parser() -> argparse.ArgumentParser:
+  from l2r_warp.cli import add_common, positive
+
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  add_common(p, max_iterations=300)
+  p.add_argument("--primitives", required=True, help="run directory with subtask_<i>/ primitives")
+  p.add_argument("--interval", type=positive, default=None, help="M: control steps per decision (default: task's)")
+  p.add_argument("--switch-penalty", type=float, default=None)
+  p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
+  p.add_argument("--resume", action="store_true")
+  return p
+
+
+def make_scheduler_env(task, primitives_dir: str, num_envs: int, device, seed: int, interval=None, switch_penalty=None):
+  from l2r_warp.env import make_env
+  from l2r_warp.scheduler import SchedulerEnv, load_primitives
+
+  env = make_env(task.id, num_envs, device=device, seed=seed, subtask=None)
+  return SchedulerEnv(env, load_primitives(primitives_dir, env), interval=interval, switch_penalty=switch_penalty)
+
+
+def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
+  import torch
+
+  from l2r_warp.runner import SchedulerRunner
+  from l2r_warp.scheduler import scheduler_train_cfg
+
+  torch.manual_seed(args.seed)
+  senv = make_scheduler_env(task, primitives_dir, args.num_envs, args.device, args.seed, args.interval,
+                            args.switch_penalty)
+  cfg = scheduler_train_cfg(num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
+                            hidden=(256, 256) if args.small else (1024, 1024))
+  os.makedirs(out_dir, exist_ok=True)
+  runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)
+  if args.resume:
+    print(f"resuming from {runner.resume(out_dir)}")
+  t0 = time.time()
+  runner.learn(args.max_iterations)
+  print(f"[scheduler] {task.id}: {args.max_iterations} iterations in {time.time() - t0:.1f} s over {senv.K} primitives; "
+        f"S of last episodes {senv.env.last_episode_S.mean().item():.3f}; checkpoints in {out_dir}")
+  return out_dir
+
+
+def main(argv=None) -> int:
+  parser = build_parser()
+  args = parser.parse_args(argv)
+  from l2r_warp.cli import resolve_task
+
+  task = resolve_task(parser, args)
+  if not os.path.isdir(args.primitives):
+    parser.error(f"--primitives {args.primitives!r} is not a directory")
+  out = os.path.join(args.log_dir, task.id, args.run_name, "scheduler") if args.run_name else os.path.join(
+    args.primitives, "scheduler")
+  train_scheduler(args, task, args.primitives, out)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

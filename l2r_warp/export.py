@@ -109,3 +109,51 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
     shutil.rmtree(tmp, ignore_errors=True)
     raise
   return meta
+
+
+def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
+  """The whole hierarchy as ONNX: scheduler.onnx (global observation -> configuration index),
+  control_<k>.onnx per primitive (its control tail), hierarchy.json (the K configurations,
+  the interval M, the observation layouts). `l2r_warp.onnx_runner` runs it."""
+  e, sim = sched_env.env, sched_env.env.sim
+  obs = e.get_observations()
+  gobs = sched_env.get_observations()["policy"]
+  meta = {
+    "task": e.task.id,
+    "K": sched_env.K,
+    "interval": sched_env.interval,
+    "switch_penalty": sched_env.switch_penalty,
+    "initial": sched_env.initial,
+    "lockable_joints": list(sim.lockable),
+    "actuators": [sim.mjm.actuator(i).name for i in range(sim.nu)],
+    "configurations": [{"subtask": p.subtask, "mask": p.mask.bool().tolist(), "angles": p.angles.tolist()}
+                       for p in sched_env.primitives],
+    "scheduler_observation": {"size": int(gobs.shape[-1]), "layout": "[(x - x_map_start) / L_map, task (o_t), state "
+                              "(o_s), one-hot current configuration (K), transition active]"},
+    "control_inputs": {"state": int(obs["state"].shape[-1]), "task": int(obs["task"].shape[-1]),
+                       "design": int(obs["design"].shape[-1])},
+    "x_map_start": e.x_map_start,
+    "L_map": e.L_map,
+    "control_dt": e.dt,
+    "transition": {"kp": e.task.scheduler.kp, "kd": e.task.scheduler.kd, "tol_q": e.task.scheduler.tol_q,
+                   "tol_v": e.task.scheduler.tol_v, "max_steps": e.task.scheduler.max_steps},
+  }
+  parent = os.path.dirname(os.path.abspath(out_dir)) or "."
+  os.makedirs(parent, exist_ok=True)
+  tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
+  try:
+    onnx_sched = scheduler_policy.as_onnx(verbose=False)
+    _onnx(onnx_sched, (torch.zeros(1, gobs.shape[-1]),), os.path.join(tmp, "scheduler.onnx"), ["obs"], ["choice"], meta)
+    S, T, D = (obs[k].shape[-1] for k in ("state", "task", "design"))
+    for k, p in enumerate(sched_env.primitives):
+      _onnx(ControlHead(p.actor), (torch.zeros(1, S), torch.zeros(1, T), torch.zeros(1, D)),
+            os.path.join(tmp, f"control_{k}.onnx"), ["state", "task", "design"], ["action"], meta)
+    with open(os.path.join(tmp, "hierarchy.json"), "w") as f:
+      json.dump(meta, f, indent=2)
+    if os.path.exists(out_dir):
+      shutil.rmtree(out_dir)
+    os.replace(tmp, out_dir)
+  except BaseException:
+    shutil.rmtree(tmp, ignore_errors=True)
+    raise
+  return meta

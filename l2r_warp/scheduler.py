@@ -36,13 +36,18 @@ class _ArgmaxModule(nn.Module):
 
 
 class CategoricalDistribution(Distribution):
-  """Categorical over `output_dim` choices; actions are [N, 1] float indices (rsl-rl's storage
-  holds float actions). Use as distribution_cfg {"class_name":
-  "l2r_warp.scheduler:CategoricalDistribution"} with the model's output_dim = K."""
+  """Categorical over `num_choices` choices; the action is one [N, 1] float index (rsl-rl's
+  storage holds float actions), so the model's output_dim (the env's num_actions) is 1 and its
+  MLP emits num_choices logits. Use as distribution_cfg {"class_name":
+  "l2r_warp.scheduler:CategoricalDistribution", "num_choices": K}."""
 
-  def __init__(self, output_dim: int) -> None:
+  def __init__(self, output_dim: int, num_choices: int) -> None:
+    if output_dim != 1:
+      raise ValueError(f"CategoricalDistribution samples one index: output_dim must be 1, got {output_dim}")
+    if num_choices < 1:
+      raise ValueError(f"num_choices must be >= 1, got {num_choices}")
     super().__init__(output_dim)
-    self.num_choices = output_dim
+    self.num_choices = int(num_choices)
     self._dist: torch.distributions.Categorical | None = None
 
   def update(self, mlp_output: torch.Tensor) -> None:
@@ -264,8 +269,8 @@ class HeuristicScheduler:
     return table[sub].float().unsqueeze(-1)
 
 
-def scheduler_train_cfg(num_steps_per_env: int = 24, save_interval: int = 50, learning_rate: float = 3e-4,
-                        entropy_coef: float = 0.01, hidden=(1024, 1024)) -> dict:
+def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_interval: int = 50,
+                        learning_rate: float = 3e-4, entropy_coef: float = 0.01, hidden=(1024, 1024)) -> dict:
   """PPO for the scheduler (Tab. 5: 1024 x 1024, ReLU) with the categorical distribution."""
   return {
     "num_steps_per_env": num_steps_per_env, "save_interval": save_interval, "logger": "tensorboard",
@@ -274,6 +279,7 @@ def scheduler_train_cfg(num_steps_per_env: int = 24, save_interval: int = 50, le
                   "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95,
                   "value_loss_coef": 1.0, "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01},
     "actor": {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "relu", "obs_normalization": True,
-              "distribution_cfg": {"class_name": "l2r_warp.scheduler:CategoricalDistribution"}},
+              "distribution_cfg": {"class_name": "l2r_warp.scheduler:CategoricalDistribution",
+                                   "num_choices": int(num_choices)}},
     "critic": {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "relu", "obs_normalization": True},
   }

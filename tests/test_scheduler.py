@@ -18,7 +18,7 @@ ROOT = os.path.join(os.path.dirname(__file__), "..")
 
 
 def test_categorical_distribution_matches_torch():
-  d = CategoricalDistribution(4)
+  d = CategoricalDistribution(1, num_choices=4)
   logits = torch.randn(5, 4)
   d.update(logits)
   ref = torch.distributions.Categorical(logits=logits)
@@ -31,6 +31,8 @@ def test_categorical_distribution_matches_torch():
   kl = d.kl_divergence((logits,), (other,))
   assert torch.allclose(kl, torch.distributions.kl_divergence(ref, torch.distributions.Categorical(logits=other)))
   assert (d.kl_divergence((logits,), (logits,)).abs() < 1e-6).all()
+  with pytest.raises(ValueError, match="output_dim must be 1"):
+    CategoricalDistribution(3, num_choices=4)
 
 
 def _sched(interval=3, penalty=1000.0):
@@ -95,6 +97,8 @@ def test_heuristic_picks_the_primitive_of_the_terrain_ahead():
 
 
 def test_tiny_pipeline_and_evaluation(tmp_path):
+  import numpy as np
+
   env = dict(os.environ, PYTHONPATH=ROOT)
   run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
          "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
@@ -104,6 +108,8 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   rd = tmp_path / "car-leg-narrow" / "p"
   assert (rd / "subtask_0" / "model_0.pt").exists() and (rd / "subtask_1" / "model_0.pt").exists()
   assert (rd / "scheduler" / "model_0.pt").exists()
+  sd = torch.load(rd / "scheduler" / "model_0.pt", map_location="cpu", weights_only=False)["actor_state_dict"]
+  assert sd[[k for k in sd if k.endswith("weight")][-1]].shape[0] == 2  # K = 2 logits
   for mode in ("hierarchy", "heuristic", "primitive"):
     out = tmp_path / f"{mode}.json"
     ev = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow", "--policy", str(rd),
@@ -116,6 +122,20 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
     if mode == "primitive":
       assert data["seeds"]["0"]["switches"] == [0, 0]
+  # export everything from the run's checkpoints; the hierarchy then runs from ONNX alone
+  ex = [sys.executable, os.path.join(ROOT, "scripts", "export_onnx.py"), "--task", "car-leg-narrow", "--run", str(rd),
+        "--hierarchy"]
+  res = subprocess.run(ex, capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stderr[-2000:]
+  for f in ("subtask_0/onnx/control.onnx", "subtask_1/onnx/mask.onnx", "hierarchy/scheduler.onnx",
+            "hierarchy/control_1.onnx", "hierarchy/hierarchy.json"):
+    assert (rd / f).exists(), f
+  from l2r_warp.onnx_runner import OnnxHierarchy
+
+  h = OnnxHierarchy(str(rd / "hierarchy"))
+  assert h.meta["interval"] == 3 and h.K == 2
+  choices, qpos = h.rollout(make_env("car-leg-narrow", 2, device="cpu"), steps=3)
+  assert choices.shape == (1, 2) and np.isfinite(qpos).all()
 
 
 def test_scheduler_cli_rejects_bad_input(tmp_path):
@@ -126,3 +146,50 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--num-envs", "-1"],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "positive integer" in res.stderr
+
+
+def test_exported_hierarchy_runs_without_torch_models(tmp_path):
+  """export_hierarchy + OnnxHierarchy: the scheduler's choice and each control tail's action
+  from onnxruntime equal torch's, and a rollout driven by the ONNX files alone matches the
+  torch SchedulerEnv rollout (same seed, same choices, qpos within 1e-3 after 6 steps)."""
+  import numpy as np
+
+  from l2r_warp.export import ControlHead, export_hierarchy
+  from l2r_warp.onnx_runner import OnnxHierarchy
+  from l2r_warp.runner import SchedulerRunner
+  from l2r_warp.scheduler import scheduler_train_cfg
+
+  s = _sched(interval=3, penalty=1.0)
+  runner = SchedulerRunner(s, scheduler_train_cfg(2, num_steps_per_env=2, hidden=(32, 32)), log_dir=None, device="cpu")
+  policy = runner.get_inference_policy(device="cpu")
+  with torch.no_grad():  # a clear preference for configuration 1, so argmax is not a near-tie
+    last = [m for m in policy.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    last.bias.copy_(torch.tensor([0.0, 5.0]))
+  meta = export_hierarchy(s, policy, str(tmp_path / "hier"))
+  assert meta["K"] == 2 and meta["interval"] == 3
+  h = OnnxHierarchy(str(tmp_path / "hier"))
+
+  gobs = s.get_observations()
+  with torch.no_grad():
+    ref_choice = policy(gobs).view(-1).long().numpy()
+  assert np.array_equal(h.choose(gobs["policy"].numpy()), ref_choice)
+  obs = s.env.get_observations()
+  with torch.no_grad():
+    ref_act = ControlHead(s.primitives[1].actor)(obs["state"], obs["task"], obs["design"]).numpy()
+  np_obs = {k: v.numpy() for k, v in obs.items()}
+  np.testing.assert_allclose(h.control(np.array([1, 1]), np_obs), ref_act, atol=1e-5)
+
+  # torch rollout: 2 decisions x 3 control steps
+  ref_env = _sched(interval=3, penalty=1.0)
+  o = ref_env.get_observations()
+  torch_choices = []
+  with torch.inference_mode():
+    for _ in range(2):
+      c = policy(o)
+      torch_choices.append(c.view(-1).long().numpy())
+      o, _, _, _ = ref_env.step(c)
+  # ONNX rollout on a fresh env from the same seed
+  onnx_env = make_env("car-leg-narrow", 2, device="cpu")
+  choices, qpos = h.rollout(onnx_env, steps=6)
+  assert np.array_equal(choices, np.stack(torch_choices))
+  np.testing.assert_allclose(qpos, ref_env.env.sim.qpos.numpy(), atol=1e-3)

@@ -48,7 +48,7 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   torch.manual_seed(args.seed)
   senv = make_scheduler_env(task, primitives_dir, args.num_envs, args.device, args.seed, args.interval,
                             args.switch_penalty)
-  cfg = scheduler_train_cfg(num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
+  cfg = scheduler_train_cfg(senv.K, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             hidden=(256, 256) if args.small else (1024, 1024))
   os.makedirs(out_dir, exist_ok=True)
   runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)

@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""Export trained policies to ONNX (no codebase needed to run them: see l2r_warp/onnx_runner.py).
+
+  python scripts/export_onnx.py --task car-leg-stairs --run runs/car-leg-stairs/RUN              # every primitive
+  python scripts/export_onnx.py --task car-leg-stairs --run runs/car-leg-stairs/RUN --subtask 1
+  python scripts/export_onnx.py --task car-leg-stairs --run runs/car-leg-stairs/RUN --hierarchy  # + scheduler
+
+Primitives go to RUN/subtask_<i>/onnx/ (mask.onnx, angle.onnx, control.onnx, primitive.json);
+the hierarchy to RUN/hierarchy/ (scheduler.onnx, control_<k>.onnx, hierarchy.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+
+def main(argv=None) -> int:
+  from l2r_warp.cli import resolve_task
+
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--task", default=None)
+  p.add_argument("--run", required=True, help="run directory with subtask_<i>/ (and scheduler/)")
+  p.add_argument("--subtask", type=int, default=None)
+  p.add_argument("--hierarchy", action="store_true", help="also export the scheduler and the primitives' controls")
+  p.add_argument("--device", default="cpu")
+  args = p.parse_args(argv)
+  task = resolve_task(p, args)
+  subdirs = sorted(glob.glob(os.path.join(args.run, "subtask_*")))
+  if not subdirs:
+    p.error(f"--run {args.run!r} has no subtask_<i>/ directories")
+  import torch
+
+  from l2r_warp.env import make_env
+  from l2r_warp.export import export_hierarchy, export_primitive
+  from l2r_warp.runner import PrimitiveRunner, SchedulerRunner, latest_checkpoint
+
+  for d in subdirs:
+    i = int(d.rsplit("_", 1)[1])
+    if args.subtask is not None and i != args.subtask:
+      continue
+    ckpt = latest_checkpoint(d)
+    if ckpt is None:
+      p.error(f"no model_*.pt in {d}")
+    cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
+    env = make_env(task.id, 1, device=args.device, subtask=i)
+    runner = PrimitiveRunner(env, cfg, log_dir=None, device=env.sim.device)
+    runner.load(ckpt)
+    export_primitive(runner.alg, env, os.path.join(d, "onnx"), subtask=i)
+    print(f"[export] primitive {i} from {ckpt} -> {d}/onnx")
+  if args.hierarchy:
+    sdir = os.path.join(args.run, "scheduler")
+    ckpt = latest_checkpoint(sdir)
+    if ckpt is None:
+      p.error(f"--hierarchy: no scheduler checkpoint in {sdir}")
+    info = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "train"))
+    from scheduler import make_scheduler_env
+
+    senv = make_scheduler_env(task, args.run, 1, args.device, 0, interval=info.get("interval"))
+    runner = SchedulerRunner(senv, info["train_cfg"], log_dir=None, device=senv.env.sim.device)
+    runner.load(ckpt)
+    export_hierarchy(senv, runner.get_inference_policy(device=senv.env.sim.device), os.path.join(args.run, "hierarchy"))
+    print(f"[export] hierarchy from {ckpt} -> {args.run}/hierarchy")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

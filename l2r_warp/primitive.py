@@ -281,7 +281,12 @@ class MultiTailPPO(PPO):
   def _design_update(self, which: str) -> dict:
     d, b = self.design, self.buffer
     n = int(b.count.item())
-    if n < 2:
+    if self.is_multi_gpu:  # every rank must run the same number of gradient all-reduces
+      t = torch.tensor([n], device=b.count.device)
+      torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MIN)
+      if int(t.item()) < max(2, self.design_mini_batches):
+        return {}
+    elif n < 2:
       return {}
     o_t, mask, u, ret = b.o_t[:n], b.mask[:n], b.u[:n], b.ret[:n]
     old_logp = (b.logp_mask if which == "mask" else b.logp_angle)[:n]
@@ -292,11 +297,10 @@ class MultiTailPPO(PPO):
     params = [p for g in opt.param_groups for p in g["params"]]
     stats = {"surrogate": 0.0, "value": 0.0, "entropy": 0.0}
     count = 0
-    mb = max(1, n // self.design_mini_batches)
+    chunks = min(self.design_mini_batches, n)
     for _ in range(self.design_epochs):
       perm = torch.randperm(n, device=o_t.device)
-      for start in range(0, n, mb):
-        idx = perm[start : start + mb]
+      for idx in torch.chunk(perm, chunks):
         if which == "mask":
           dist = d.mask_dist(o_t[idx])
           logp, ent = d.mask_log_prob(dist, mask[idx]), dist.entropy().sum(-1)

@@ -49,7 +49,31 @@ def latest_checkpoint(run_dir: str) -> str | None:
 
 
 class AtomicRunner(OnPolicyRunner):
-  """OnPolicyRunner whose checkpoints are atomic and carry the training config; `resume`."""
+  """OnPolicyRunner whose checkpoints are atomic and carry the training config; `resume`.
+  Under torchrun it also runs on CPU processes (gloo), e.g. for tests; on GPUs it is rsl-rl's
+  NCCL set-up (one GPU per rank, device cuda:LOCAL_RANK)."""
+
+  def _configure_multi_gpu(self) -> None:
+    world = int(os.getenv("WORLD_SIZE", "1"))
+    if world <= 1 or str(self.device).startswith("cuda"):
+      return super()._configure_multi_gpu()
+    self.gpu_world_size, self.is_distributed = world, True
+    self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+    self.gpu_global_rank = int(os.getenv("RANK", "0"))
+    self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank, "world_size": world}
+    if not torch.distributed.is_initialized():
+      torch.distributed.init_process_group(backend="gloo", rank=self.gpu_global_rank, world_size=world)
+
+  def parameters_agree(self) -> bool:
+    """True when every rank holds the same parameters (an all-gather of their checksums)."""
+    if not self.is_distributed:
+      return True
+    models = [self.alg.get_policy(), self.alg.critic] + ([self.alg.design] if hasattr(self.alg, "design") else [])
+    flat = torch.cat([p.detach().double().flatten() for m in models for p in m.parameters()])
+    sums = torch.stack([flat.sum(), (flat * torch.arange(1, flat.numel() + 1, dtype=flat.dtype, device=flat.device)).sum()])
+    gathered = [torch.zeros_like(sums) for _ in range(self.gpu_world_size)]
+    torch.distributed.all_gather(gathered, sums)
+    return all(torch.equal(g, gathered[0]) for g in gathered)
 
   def save(self, path: str, infos: dict | None = None) -> None:
     """Atomic: written to a temporary name, then renamed; never a half-written checkpoint."""

@@ -25,6 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
   g = p.add_mutually_exclusive_group()
   g.add_argument("--subtask", type=int, default=None, help="sub-task index (default 0)")
   g.add_argument("--all-subtasks", action="store_true", help="train the K primitives of the task")
+  p.add_argument("--gpus", type=int, nargs="+", default=None,
+                 help="with --all-subtasks: train the K primitives in parallel, one process per GPU (round robin)")
   p.add_argument("--no-eps-greedy", action="store_true", help="ablation: no epsilon-greedy design exploration")
   p.add_argument("--no-stage-opt", action="store_true", help="ablation: train the angle tail from the start")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
@@ -39,8 +41,17 @@ def train_one(args, task, subtask: int, run_dir: str):
   from l2r_warp.export import export_primitive
   from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
 
+  world = int(os.getenv("WORLD_SIZE", "1"))
+  rank, local = int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0"))
+  device = args.device
+  if world > 1:  # torchrun: this rank simulates num_envs / G worlds on its own device
+    if args.num_envs % world:
+      raise SystemExit(f"--num-envs {args.num_envs} must be divisible by the {world} ranks")
+    if device is None or device.startswith("cuda"):
+      device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
+  num_envs = args.num_envs // world
   torch.manual_seed(args.seed + subtask)
-  env = make_env(task.id, args.num_envs, device=args.device, seed=args.seed + 1000 * subtask, subtask=subtask)
+  env = make_env(task.id, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask)
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval, **hidden)
@@ -52,6 +63,13 @@ def train_one(args, task, subtask: int, run_dir: str):
   t0 = time.time()
   runner.learn(args.max_iterations)
   wall = time.time() - t0
+  if world > 1:
+    agree = runner.parameters_agree()
+    print(f"[primitive] rank {rank}: parameters {'identical' if agree else 'DIFFER'} on {world} ranks")
+    if not agree:
+      raise SystemExit(f"rank {rank}: parameters differ across ranks after training")
+    if rank != 0:
+      return out
   meta = export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
   steps = args.max_iterations * args.num_steps_per_env * args.num_envs
   print(f"[primitive] {task.id} sub-task {subtask} ({task.subtasks[subtask].name}): {steps} env steps in {wall:.1f} s "
@@ -71,9 +89,45 @@ def main(argv=None) -> int:
     parser.error(f"--subtask must be in [0, {K}) for {task.id} (its sub-tasks: {[s.name for s in task.subtasks]})")
   if args.resume and args.run_name is None:
     parser.error("--resume needs --run-name (the run to continue)")
-  run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
+  if args.gpus is not None and not args.all_subtasks:
+    parser.error("--gpus goes with --all-subtasks")
+  run_name = args.run_name or time.strftime("%Y%m%d-%H%M%S")
+  run_dir = os.path.join(args.log_dir, task.id, run_name)
+  if args.gpus:
+    return train_parallel(args, task, run_name, argv if argv is not None else sys.argv[1:])
   train_all(args, task, run_dir, range(K) if args.all_subtasks else [args.subtask or 0])
   return 0
+
+
+def train_parallel(args, task, run_name: str, argv) -> int:
+  """One process per sub-task, sub-task i on GPU gpus[i % len(gpus)], at most one per GPU at a time."""
+  import subprocess
+
+  base = [a for a in argv if a not in ("--all-subtasks",)]
+  if "--gpus" in base:  # drop --gpus and its values
+    i = base.index("--gpus")
+    j = i + 1
+    while j < len(base) and not base[j].startswith("--"):
+      j += 1
+    base = base[:i] + base[j:]
+  base += ["--run-name", run_name] if "--run-name" not in base else []
+  pending = list(range(len(task.subtasks)))
+  running: dict[int, subprocess.Popen] = {}
+  failed = []
+  while pending or running:
+    for gpu in args.gpus:
+      if gpu not in running and pending:
+        sub = pending.pop(0)
+        cmd = [sys.executable, os.path.abspath(__file__), *base, "--subtask", str(sub), "--device", f"cuda:{gpu}"]
+        print(f"[primitive] sub-task {sub} on cuda:{gpu}")
+        running[gpu] = subprocess.Popen(cmd)
+    for gpu, proc in list(running.items()):
+      if proc.poll() is not None:
+        if proc.returncode:
+          failed.append(gpu)
+        del running[gpu]
+    time.sleep(1.0)
+  return 1 if failed else 0
 
 
 def train_all(args, task, run_dir: str, subtasks) -> list[str]:

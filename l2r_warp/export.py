@@ -4,6 +4,7 @@ Files are written into a temporary directory and renamed into place: all or noth
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import os
@@ -64,6 +65,25 @@ def _onnx(module: nn.Module, inputs: tuple, path: str, input_names, output_names
   onnx.save(model, path)
 
 
+@contextlib.contextmanager
+def _atomic_dir(out_dir: str, meta: dict, meta_name: str):
+  """Yields a temporary directory to fill; on success writes meta_name and renames it to
+  out_dir (replacing it), on failure removes it: all files or none."""
+  parent = os.path.dirname(os.path.abspath(out_dir)) or "."
+  os.makedirs(parent, exist_ok=True)
+  tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
+  try:
+    yield tmp
+    with open(os.path.join(tmp, meta_name), "w") as f:
+      json.dump(meta, f, indent=2)
+    if os.path.exists(out_dir):
+      shutil.rmtree(out_dir)
+    os.replace(tmp, out_dir)
+  except BaseException:
+    shutil.rmtree(tmp, ignore_errors=True)
+    raise
+
+
 def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict:
   """Writes mask.onnx, angle.onnx, control.onnx and primitive.json into out_dir."""
   design, actor = alg.design, alg.get_policy()
@@ -90,24 +110,13 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
     "control_dt": env.dt,
     "action_range": [-1.0, 1.0],
   }
-  parent = os.path.dirname(os.path.abspath(out_dir)) or "."
-  os.makedirs(parent, exist_ok=True)
-  tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
-  try:
+  with _atomic_dir(out_dir, meta, "primitive.json") as tmp:
     T, J, S = obs["task"].shape[-1], sim.num_locks, obs["state"].shape[-1]
     _onnx(MaskHead(design), (torch.zeros(1, T),), os.path.join(tmp, "mask.onnx"), ["task"], ["mask_prob"], meta)
     _onnx(AngleHead(design), (torch.zeros(1, T), torch.zeros(1, J)), os.path.join(tmp, "angle.onnx"), ["task", "mask"],
           ["angles"], meta)
     _onnx(ControlHead(actor), (torch.zeros(1, S), torch.zeros(1, T), torch.zeros(1, 2 * J)),
           os.path.join(tmp, "control.onnx"), ["state", "task", "design"], ["action"], meta)
-    with open(os.path.join(tmp, "primitive.json"), "w") as f:
-      json.dump(meta, f, indent=2)
-    if os.path.exists(out_dir):
-      shutil.rmtree(out_dir)
-    os.replace(tmp, out_dir)
-  except BaseException:
-    shutil.rmtree(tmp, ignore_errors=True)
-    raise
   return meta
 
 
@@ -138,22 +147,11 @@ def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
     "transition": {"kp": e.task.scheduler.kp, "kd": e.task.scheduler.kd, "tol_q": e.task.scheduler.tol_q,
                    "tol_v": e.task.scheduler.tol_v, "max_steps": e.task.scheduler.max_steps},
   }
-  parent = os.path.dirname(os.path.abspath(out_dir)) or "."
-  os.makedirs(parent, exist_ok=True)
-  tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
-  try:
+  with _atomic_dir(out_dir, meta, "hierarchy.json") as tmp:
     onnx_sched = scheduler_policy.as_onnx(verbose=False)
     _onnx(onnx_sched, (torch.zeros(1, gobs.shape[-1]),), os.path.join(tmp, "scheduler.onnx"), ["obs"], ["choice"], meta)
     S, T, D = (obs[k].shape[-1] for k in ("state", "task", "design"))
     for k, p in enumerate(sched_env.primitives):
       _onnx(ControlHead(p.actor), (torch.zeros(1, S), torch.zeros(1, T), torch.zeros(1, D)),
             os.path.join(tmp, f"control_{k}.onnx"), ["state", "task", "design"], ["action"], meta)
-    with open(os.path.join(tmp, "hierarchy.json"), "w") as f:
-      json.dump(meta, f, indent=2)
-    if os.path.exists(out_dir):
-      shutil.rmtree(out_dir)
-    os.replace(tmp, out_dir)
-  except BaseException:
-    shutil.rmtree(tmp, ignore_errors=True)
-    raise
   return meta

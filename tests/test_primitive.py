@@ -214,3 +214,21 @@ def test_train_primitive_rejects_bad_input(args, msg):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), *args], capture_output=True,
                        text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=120)
   assert res.returncode == 2 and msg in res.stderr
+
+
+def test_failed_export_leaves_nothing_half_written(tmp_path):
+  """An export that fails midway leaves the previous export untouched and no temporary files."""
+  from l2r_warp.export import _atomic_dir
+
+  out = tmp_path / "onnx"
+  with _atomic_dir(str(out), {"v": 1}, "meta.json") as d:
+    (tmp_path / "x").write_text("")
+    open(os.path.join(d, "a.onnx"), "w").close()
+  assert json.loads((out / "meta.json").read_text()) == {"v": 1}
+  with pytest.raises(RuntimeError):
+    with _atomic_dir(str(out), {"v": 2}, "meta.json") as d:
+      open(os.path.join(d, "b.onnx"), "w").close()
+      raise RuntimeError("disk full")
+  assert sorted(p.name for p in out.iterdir()) == ["a.onnx", "meta.json"]
+  assert json.loads((out / "meta.json").read_text()) == {"v": 1}
+  assert not [p for p in tmp_path.iterdir() if p.name.startswith(".export-")]

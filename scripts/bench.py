@@ -39,6 +39,9 @@ def parse_args(argv=None):
   p.add_argument("--timestep", type=float, default=0.004)
   p.add_argument("--water", action="store_true", help="add a pool the robot stands in")
   p.add_argument("--only", choices=["raw", "sim"], default=None)
+  p.add_argument("--task", default=None, help="benchmark a task: raw MJWarp step of its model vs ReconfigEnv.step "
+                 "with random actions (also counts crashes and non-finite resets)")
+  p.add_argument("--env-steps", type=positive, default=None, help="with --task: total env steps (all worlds) to run")
   p.add_argument("--njmax", type=positive, default=128, help="constraint rows per world (both figures)")
   p.add_argument("--nconmax", type=positive, default=None, help="contacts per world (both figures)")
   return p.parse_args(argv)
@@ -114,6 +117,45 @@ def bench_sim(xml: str, n: int, args, device: str) -> tuple[float, dict]:
   return rate, {"locks": J, "fluid_geoms": sim.fluid_geoms.ngeom_fluid, "finite": finite}
 
 
+def bench_task(args, device: str, card: str):
+  """Raw MJWarp step of the task's compiled model (locks declared, none active) against the
+  env's step with random actions in [-1, 1], in physics steps/s; non-finite and crash counts."""
+  import torch
+
+  from l2r_warp.env import make_env
+  from tasks import get_task
+
+  task = get_task(args.task)
+  for n in args.num_envs:
+    env = make_env(task, n, device=device)
+    sim = env.sim
+    xml = sim.spec.to_xml()
+    raw = bench_raw(xml, n, argparse.Namespace(**{**vars(args), "njmax": sim.njmax, "nconmax": args.nconmax}), device)
+    steps = max(1, (args.env_steps or args.steps * n) // n)
+    gen = torch.Generator(device=sim.torch_device).manual_seed(0)
+    for _ in range(args.warmup):
+      env.step(torch.rand(n, env.num_actions, generator=gen, device=sim.torch_device) * 2 - 1)
+    crashes = torch.zeros((), device=sim.torch_device)
+    nonfinite0 = env.nonfinite_resets.clone()
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+      _, _, _, extras = env.step(torch.rand(n, env.num_actions, generator=gen, device=sim.torch_device) * 2 - 1)
+      crashes += extras["log"]["/crashes"]
+    _sync(device)
+    dt = time.perf_counter() - t0
+    rate = n * steps * sim.decimation / dt
+    sim.check_overflow()
+    print(json.dumps({
+      "figure": "task_env_step", "task": task.id, "num_envs": n, "env_steps": n * steps,
+      "env_steps_per_s": round(n * steps / dt), "physics_steps_per_s": round(rate),
+      "raw_mjwarp_physics_steps_per_s": round(raw), "ratio_vs_raw": round(rate / raw, 3),
+      "crashes": int(crashes.item()), "nonfinite_resets": int((env.nonfinite_resets - nonfinite0).item()),
+      "finite": bool(torch.isfinite(sim.qpos).all()), "integrator": task.sim.integrator,
+      "timestep": task.sim.timestep, "decimation": task.sim.decimation, "device": card,
+    }), flush=True)
+
+
 def main(argv=None):
   args = parse_args(argv)
   from l2r_warp.models import quadruped_xml
@@ -124,6 +166,8 @@ def main(argv=None):
   import torch
 
   card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+  if args.task:
+    return bench_task(args, device, card)
   xml = quadruped_xml(timestep=args.timestep, integrator=args.integrator)
   base = {"model": "quadruped-12-hinge", "integrator": args.integrator, "timestep": args.timestep, "device": card}
   for n in args.num_envs:

@@ -143,3 +143,21 @@ def test_swimming_configuration_propels_itself():
   for _ in range(50):
     env.step(a)
   assert env.sim.qpos[0, 0].item() - x0 > 1.0
+
+
+def test_bench_task_mode_reports_env_against_raw(tmp_path):
+  """scripts/bench.py --task: the raw MJWarp step of the task's own compiled model against the
+  env step, as a JSON line with crash and non-finite counts (CPU, tiny)."""
+  import json
+  import os
+  import subprocess
+  import sys
+
+  root = os.path.join(os.path.dirname(__file__), "..")
+  res = subprocess.run([sys.executable, os.path.join(root, "scripts", "bench.py"), "--task", "car-leg-narrow",
+                        "--num-envs", "2", "--steps", "3", "--warmup", "1", "--device", "cpu"], capture_output=True,
+                       text=True, env=dict(os.environ, PYTHONPATH=root), timeout=600)
+  assert res.returncode == 0, res.stderr[-2000:]
+  row = json.loads([l for l in res.stdout.splitlines() if l.startswith("{")][-1])
+  assert row["figure"] == "task_env_step" and row["env_steps"] == 6 and row["finite"]
+  assert row["raw_mjwarp_physics_steps_per_s"] > 0 and row["ratio_vs_raw"] > 0

@@ -100,6 +100,12 @@ class ReconfigEnv(VecEnv):
     )
     names = [sim.mjm.geom(i).name for i in range(sim.mjm.ngeom)]
     self._bad_geom = torch.tensor([n.startswith(("ceil/", "wall/")) for n in names], device=dev)
+    import warp as wp
+
+    d = sim.d  # zero-copy views of MJWarp's contact buffers (fixed size: made once)
+    self._contact_geom, self._contact_world = wp.to_torch(d.contact.geom), wp.to_torch(d.contact.worldid)
+    self._nacon = wp.to_torch(d.nacon)
+    self._contact_slot = torch.arange(self._contact_geom.shape[0], device=dev)
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
@@ -212,12 +218,8 @@ class ReconfigEnv(VecEnv):
 
   # ------------------------------------------------------------------ step
   def _contact_flags(self) -> torch.Tensor:
-    d = self.sim.d
-    import warp as wp
-
-    geom = wp.to_torch(d.contact.geom).long()
-    world = wp.to_torch(d.contact.worldid).long()
-    valid = torch.arange(geom.shape[0], device=geom.device) < wp.to_torch(d.nacon)[0]
+    geom, world = self._contact_geom.long(), self._contact_world.long()
+    valid = self._contact_slot < self._nacon[0]
     hit = valid & (self._bad_geom[geom[:, 0].clamp(min=0)] | self._bad_geom[geom[:, 1].clamp(min=0)])
     flags = torch.zeros(self.num_envs, device=geom.device)
     flags.index_add_(0, world.clamp(0, self.num_envs - 1), hit.float())

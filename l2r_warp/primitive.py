@@ -76,8 +76,6 @@ class ControlCritic(MLPModel):
 
   def __init__(self, obs, obs_groups, obs_set, output_dim, state_normalizer=None, **kwargs):
     kwargs.pop("obs_normalization", None)
-    kwargs.pop("act_joint", None)
-    kwargs.pop("num_locks", None)
     super().__init__(obs, obs_groups, obs_set, output_dim, obs_normalization=False, **kwargs)
     self.state_normalizer = state_normalizer or EmpiricalNormalization(obs["state"].shape[-1])
 

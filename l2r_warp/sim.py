@@ -360,6 +360,7 @@ class Simulator:
     self.transition_steps = t(self._trans_steps)
     self.transition_ok = t(self._trans_ok)
     self.eq_active = t(d.eq_active)
+    self._lock_mask_t, self._lock_angle_t = t(self._lock_mask), t(self._lock_angle)  # [N, max(J, 1)]
     self._cfg_mask_t = t(self._cfg_mask)
     self._cfg_angle_t = t(self._cfg_angle)
     self._world_sel_t = t(self._world_sel)
@@ -490,16 +491,10 @@ class Simulator:
         self.xfrc_extra[rows] = 0.0
       if self.num_locks:
         self._world_sel_t.copy_(sel)
-        self._cfg_mask_t.copy_(self._lock_mask_full())
-        self._cfg_angle_t.copy_(self._lock_angle_full())
+        self._cfg_mask_t.copy_(self._lock_mask_t)
+        self._cfg_angle_t.copy_(self._lock_angle_t)
         launch_apply_lock(self, self._world_sel, self._cfg_mask, self._cfg_angle)
       self.forward()
-
-  def _lock_mask_full(self):
-    return wp.to_torch(self._lock_mask)
-
-  def _lock_angle_full(self):
-    return wp.to_torch(self._lock_angle)
 
   def _stage_configuration(self, mask, angles, env_ids, validate: bool, env_mask=None):
     J = self.num_locks

@@ -92,6 +92,11 @@ class ReconfigEnv(VecEnv):
     self._ground = torch.as_tensor(prof["ground"], device=dev)
     self._ceiling = torch.as_tensor(prof["ceiling"], device=dev)
     self._surface = torch.as_tensor(prof["surface"], device=dev)
+    r = task.reward
+    if r.updown and r.updown_clearance is not None:  # highest ground over [x, x + lookahead], per profile bin
+      n = max(1, int(math.ceil(r.updown_lookahead / self._pdx)) + 1)
+      padded = torch.cat([self._ground, self._ground[-1:].expand(n - 1)])
+      self._ground_ahead_max = padded.unfold(0, n, 1).amax(dim=1)
     self.L_map = task.map.L_map
     self.x_map_start = task.map.x_start
     seg = task.map.segment_starts()
@@ -247,7 +252,11 @@ class ReconfigEnv(VecEnv):
       covered = (ceil_x - ground_x < r.updown_threshold) | (ground_x > r.updown_threshold)
       descend = self.ceiling(ahead) - self.ground(ahead) < r.updown_threshold
       climb = self.ground(ahead) > z + r.updown_threshold
-      up = torch.where(covered, torch.zeros_like(vz), torch.where(descend, -vz, vz)) * r.updown
+      rise = vz
+      if r.updown_clearance is not None:
+        cap = self._profile(self._ground_ahead_max, x) + r.updown_clearance
+        rise = (torch.minimum(z, cap) - torch.minimum(self._last_z, cap)) / self.dt
+      up = torch.where(covered, torch.zeros_like(vz), torch.where(descend, -vz, rise)) * r.updown
       fwd = torch.where(~covered & (descend | climb), torch.zeros_like(forward), forward)
       rew = fwd + up
     if r.heading:

@@ -44,12 +44,19 @@ class RewardParams:
   The up/down term of mountain tasks (TASKS.md Sec. 1): updown * dz/dt, gated on the terrain
   at x and x + lookahead: none in a tunnel or on top (ceiling(x) < threshold above ground,
   or ground(x) > threshold); negated with no forward term if a ceiling lies ahead (descend);
-  no forward term while the ground ahead is more than threshold above the robot (climb)."""
+  no forward term while the ground ahead is more than threshold above the robot (climb).
+
+  `updown_clearance` (ours; None = the paper's term): outside the descend case the up term
+  rewards the change of min(z, cap) with cap = the highest ground over [x, x + lookahead] plus
+  the clearance. The paper's term pays dz/dt in open sky without bound, so its best return is
+  to climb for ever (a drone that never flies forward); capped, climbing pays only until the
+  robot clears the terrain ahead, and as a potential difference no fall-and-climb cycle pays."""
 
   forward: float = 1.0
   updown: float = 0.0
   updown_lookahead: float = 25.0
   updown_threshold: float = 5.0
+  updown_clearance: float | None = None
   heading: float = 0.0
   energy: float = 0.0
   crash_penalty: float = 10.0

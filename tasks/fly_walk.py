@@ -1,6 +1,9 @@
 """Fly-walk: an H-frame with four rotor hubs whose blade chains fold down into legs
 (TASKS.md Sec. 1-2).
 
+Reward: the paper's up/down term on the mount, capped 2 m above the terrain ahead (RewardParams.
+updown_clearance: the uncapped term pays a drone to climb for ever instead of flying forward).
+
 Robot: H-frame of three capsules (2 m, r 0.06; rails along x at y = +-1, crossbar along y),
 four posts (0.3 m) at the corners carrying a rotor hub (hinge about z, unlimited). Each hub
 carries two blade chains (+-y), three segments each, 0.3 m apart from 0.06 m off the axis; each
@@ -81,7 +84,7 @@ MOUNT = TaskSpec(
   horizon=20.0,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.04, eps_start=0.05, eps_end=0.01),
-  reward=RewardParams(updown=0.8, crash_penalty=20.0),
+  reward=RewardParams(updown=0.8, updown_clearance=2.0, crash_penalty=20.0),
   termination=TerminationParams(min_height=-1.0),
   obs=OBS,
   start_y=0.0,

@@ -8,6 +8,9 @@ tip, coaxial about y, a wheel (cylinder r 0.25, 0.4 kg, motor gear 100, power li
 0.08, pitched 15 deg; motor gear 300). J = 16, nu = 8. Car: shoulders locked at 0, propellers
 locked. Drone: shoulders rolled 90 deg about x so the propeller axes point up. Boat: shoulders
 turned 90 deg about z so the propellers push along x.
+
+Reward (mount): the paper's up/down term capped 2 m above the terrain ahead, as for fly-walk
+(RewardParams.updown_clearance).
 """
 
 import math
@@ -88,7 +91,7 @@ MOUNT = TaskSpec(
   horizon=12.0,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.05, eps_start=0.04, eps_end=0.01, stage_opt_start_steps=40_000_000),
-  reward=RewardParams(updown=0.8, crash_penalty=20.0),
+  reward=RewardParams(updown=0.8, updown_clearance=2.0, crash_penalty=20.0),
   termination=TerminationParams(min_height=-1.0),
 )
 

@@ -161,3 +161,43 @@ def test_bench_task_mode_reports_env_against_raw(tmp_path):
   row = json.loads([l for l in res.stdout.splitlines() if l.startswith("{")][-1])
   assert row["figure"] == "task_env_step" and row["env_steps"] == 6 and row["finite"]
   assert row["raw_mjwarp_physics_steps_per_s"] > 0 and row["ratio_vs_raw"] > 0
+
+
+def test_updown_term_is_capped_above_the_terrain_ahead():
+  """fly-walk-mount's up/down term with the clearance cap: in front of the mountain (x = 54,
+  15 m high 11 m ahead) the cap is 15 + 2 = 17 m. Falling freely from 30 m (above the cap)
+  costs nothing (|r| < 1e-3: no up term, no forward motion); falling from 6 m (below it)
+  pays the paper's 0.8 dz/dt (within 2%), more negative every step."""
+  import dataclasses
+
+  from l2r_warp.env import ReconfigEnv
+  from tasks import get_task
+
+  task = get_task("fly-walk-mount")
+  assert task.reward.updown_clearance == 2.0
+  env = ReconfigEnv(task, 2, device="cpu", subtask=1)
+  env.set_expert_configuration(1)
+  q = env.sim.qpos.clone()
+  q[:, 0] = 54.0
+  q[0, 2], q[1, 2] = 30.0, 6.0
+  env.sim.reset(qpos=q)
+  env._last_z.copy_(q[:, 2])
+  env._last_x.copy_(q[:, 0])
+  for i in range(8):
+    z_prev = env.sim.qpos[:, 2].clone()
+    _, r, dones, _ = env.step(torch.zeros(2, env.num_actions))
+    assert not dones.any()
+    assert abs(r[0].item()) < 1e-3
+    expect = 0.8 * (env.sim.qpos[1, 2].item() - z_prev[1].item()) / env.dt
+    assert r[1].item() == pytest.approx(expect, rel=0.02, abs=1e-3)
+    assert expect < -0.1 * (i + 1)
+  # the paper's uncapped term charges the same fall from 30 m
+  paper = ReconfigEnv(dataclasses.replace(task, reward=dataclasses.replace(task.reward, updown_clearance=None)), 1,
+                      device="cpu", subtask=1)
+  paper.set_expert_configuration(1)
+  paper.sim.reset(qpos=q[:1])
+  paper._last_z.copy_(q[:1, 2])
+  paper._last_x.copy_(q[:1, 0])
+  for _ in range(4):
+    _, r, _, _ = paper.step(torch.zeros(1, paper.num_actions))
+  assert r[0].item() < -0.5

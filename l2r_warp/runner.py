@@ -39,6 +39,31 @@ def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool
   }
 
 
+def rank_layout(num_envs: int, device: str | None) -> tuple[int, int, str | None, int]:
+  """(world size, global rank, device, worlds of this rank) under torchrun (WORLD_SIZE, RANK,
+  LOCAL_RANK); without it (1, 0, device, num_envs). Each rank simulates num_envs / G worlds,
+  on cuda:LOCAL_RANK unless the device is cpu (gloo ranks)."""
+  world = int(os.getenv("WORLD_SIZE", "1"))
+  rank, local = int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0"))
+  if world > 1:
+    if num_envs % world:
+      raise SystemExit(f"--num-envs {num_envs} must be divisible by the {world} ranks")
+    if device is None or device.startswith("cuda"):
+      device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
+  return world, rank, device, num_envs // world
+
+
+def check_ranks_agree(runner: "AtomicRunner", what: str) -> None:
+  """After training under torchrun: every rank must hold the same parameters (else exit)."""
+  if not runner.is_distributed:
+    return
+  rank = runner.gpu_global_rank
+  agree = runner.parameters_agree()
+  print(f"[{what}] rank {rank}: parameters {'identical' if agree else 'DIFFER'} on {runner.gpu_world_size} ranks")
+  if not agree:
+    raise SystemExit(f"rank {rank}: parameters differ across ranks after training")
+
+
 def latest_checkpoint(run_dir: str) -> str | None:
   found = []
   for p in glob.glob(os.path.join(run_dir, "model_*.pt")):

@@ -1,6 +1,6 @@
 """Data-parallel training with torchrun: two CPU processes (gloo) each simulate half the
 worlds with their own seeds; after the updates both ranks hold identical parameters (rsl-rl
-all-reduces the control tail's gradients, MultiTailPPO the design tails')."""
+all-reduces the control tail's and the scheduler's gradients, MultiTailPPO the design tails')."""
 
 import os
 import socket
@@ -16,15 +16,27 @@ def _free_port() -> int:
     return s.getsockname()[1]
 
 
-def test_two_gloo_ranks_hold_identical_parameters(tmp_path):
+def _torchrun(script: str, *args: str) -> str:
   cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
-         "--master-port", str(_free_port()), os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-narrow",
-         "--num-envs", "8", "--max-iterations", "2", "--device", "cpu", "--small", "--log-dir", str(tmp_path),
-         "--run-name", "d"]
+         "--master-port", str(_free_port()), os.path.join(ROOT, "train", script), *args]
   res = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=900)
   out = res.stdout + res.stderr
   assert res.returncode == 0, out[-3000:]
-  assert "rank 0: parameters identical on 2 ranks" in out and "rank 1: parameters identical on 2 ranks" in out
-  # logs and checkpoints on rank 0 only: one checkpoint, one export
-  run = tmp_path / "car-leg-narrow" / "d" / "subtask_0"
-  assert (run / "model_1.pt").exists() and (run / "onnx" / "control.onnx").exists()
+  return out
+
+
+def test_two_gloo_ranks_hold_identical_parameters(tmp_path):
+  common = ["--task", "car-leg-narrow", "--num-envs", "8", "--max-iterations", "2", "--device", "cpu", "--small"]
+  out = _torchrun("primitive.py", *common, "--all-subtasks", "--log-dir", str(tmp_path), "--run-name", "d")
+  assert out.count("[primitive] rank 0: parameters identical on 2 ranks") == 2, out[-3000:]  # one per sub-task
+  assert out.count("[primitive] rank 1: parameters identical on 2 ranks") == 2, out[-3000:]
+  # logs and checkpoints on rank 0 only: one checkpoint, one export per sub-task
+  run = tmp_path / "car-leg-narrow" / "d"
+  for sub in (0, 1):
+    assert (run / f"subtask_{sub}" / "model_1.pt").exists() and (run / f"subtask_{sub}" / "onnx" / "control.onnx").exists()
+  assert out.count("[primitive] car-leg-narrow sub-task") == 2  # rank 0's summary only
+  # the scheduler over those primitives, under torchrun as well
+  out = _torchrun("scheduler.py", *common, "--primitives", str(run), "--interval", "3", "--num-steps-per-env", "2")
+  assert "[scheduler] rank 0: parameters identical on 2 ranks" in out and "[scheduler] rank 1: parameters identical" in out
+  assert (run / "scheduler" / "model_1.pt").exists()
+  assert out.count("[scheduler] car-leg-narrow:") == 1

@@ -39,17 +39,9 @@ def train_one(args, task, subtask: int, run_dir: str):
 
   from l2r_warp.env import make_env
   from l2r_warp.export import export_primitive
-  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+  from l2r_warp.runner import PrimitiveRunner, check_ranks_agree, primitive_train_cfg, rank_layout
 
-  world = int(os.getenv("WORLD_SIZE", "1"))
-  rank, local = int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0"))
-  device = args.device
-  if world > 1:  # torchrun: this rank simulates num_envs / G worlds on its own device
-    if args.num_envs % world:
-      raise SystemExit(f"--num-envs {args.num_envs} must be divisible by the {world} ranks")
-    if device is None or device.startswith("cuda"):
-      device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
-  num_envs = args.num_envs // world
+  _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed + subtask)
   env = make_env(task.id, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask)
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
@@ -63,13 +55,9 @@ def train_one(args, task, subtask: int, run_dir: str):
   t0 = time.time()
   runner.learn(args.max_iterations)
   wall = time.time() - t0
-  if world > 1:
-    agree = runner.parameters_agree()
-    print(f"[primitive] rank {rank}: parameters {'identical' if agree else 'DIFFER'} on {world} ranks")
-    if not agree:
-      raise SystemExit(f"rank {rank}: parameters differ across ranks after training")
-    if rank != 0:
-      return out
+  check_ranks_agree(runner, "primitive")
+  if rank != 0:
+    return out
   meta = export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
   steps = args.max_iterations * args.num_steps_per_env * args.num_envs
   print(f"[primitive] {task.id} sub-task {subtask} ({task.subtasks[subtask].name}): {steps} env steps in {wall:.1f} s "

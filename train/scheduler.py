@@ -42,20 +42,24 @@ def make_scheduler_env(task, primitives_dir: str, num_envs: int, device, seed: i
 def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   import torch
 
-  from l2r_warp.runner import SchedulerRunner
+  from l2r_warp.runner import SchedulerRunner, check_ranks_agree, rank_layout
   from l2r_warp.scheduler import scheduler_train_cfg
 
+  _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed)
-  senv = make_scheduler_env(task, primitives_dir, args.num_envs, args.device, args.seed, args.interval,
+  senv = make_scheduler_env(task, primitives_dir, num_envs, device, args.seed + 7919 * rank, args.interval,
                             args.switch_penalty)
   cfg = scheduler_train_cfg(senv.K, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             hidden=(256, 256) if args.small else (1024, 1024))
   os.makedirs(out_dir, exist_ok=True)
-  runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)
+  runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)  # rsl-rl: rank 0 writes
   if args.resume:
     print(f"resuming from {runner.resume(out_dir)}")
   t0 = time.time()
   runner.learn(args.max_iterations)
+  check_ranks_agree(runner, "scheduler")
+  if rank != 0:
+    return out_dir
   print(f"[scheduler] {task.id}: {args.max_iterations} iterations in {time.time() - t0:.1f} s over {senv.K} primitives; "
         f"S of last episodes {senv.env.last_episode_S.mean().item():.3f}; checkpoints in {out_dir}")
   return out_dir

@@ -193,6 +193,7 @@ class SchedulerEnv(VecEnv):
     self.current = torch.full((self.num_envs,), self.initial, dtype=torch.long, device=dev)
     self.switches = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
     self.last_switch_x = torch.full((self.num_envs,), float("nan"), device=dev)
+    self.observer = None  # optional callable(dones) after every control step (evaluate.py --video)
     env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
     self._obs = env.get_observations()
 
@@ -232,6 +233,8 @@ class SchedulerEnv(VecEnv):
     for _ in range(self.interval):
       act = self._controls(self._obs)
       self._obs, rew, dones, extras = e.step(act)
+      if self.observer is not None:
+        self.observer(dones)
       alive = ~done_any
       total = total + torch.where(alive, rew, torch.zeros_like(rew))
       time_out |= alive & extras["time_outs"]

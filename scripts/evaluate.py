@@ -8,7 +8,8 @@
 --policy is a pipeline run directory (subtask_<i>/ primitives, scheduler/ for the hierarchy).
 Each seed rolls out --episodes worlds for one episode; S = (x - x_map_start) / L_map at the
 episode's end (crash or horizon). The JSON holds S per episode, per-seed medians, their median
-and standard deviation across seeds, and the switches made and where (x).
+and standard deviation across seeds, and the switches made and where (x). --video FILE.mp4 renders world 0's episode of the first
+seed with a tracking camera (the file appears only once the episode is written).
 """
 
 from __future__ import annotations
@@ -21,6 +22,10 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "train"))
+if "--video" in sys.argv:  # headless rendering; must be chosen before mujoco is imported
+  os.environ.setdefault("MUJOCO_GL", "osmesa")
+  if os.environ["MUJOCO_GL"] == "osmesa":
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
 def main(argv=None) -> int:
@@ -37,6 +42,9 @@ def main(argv=None) -> int:
   p.add_argument("--interval", type=positive, default=None)
   p.add_argument("--seconds", type=float, default=None, help="horizon to evaluate (default: the task's)")
   p.add_argument("--json", required=True)
+  p.add_argument("--video", default=None, help="also render world 0's episode of the first seed to this .mp4 "
+                 "(headless: OSMesa or EGL; needs the [render] extra)")
+  p.add_argument("--fps", type=positive, default=25)
   args = p.parse_args(argv)
   task = resolve_task(p, args)
   if not os.path.isdir(args.policy):
@@ -78,6 +86,22 @@ def main(argv=None) -> int:
     S = torch.zeros(N)
     switches = [[] for _ in range(N)]
     obs = senv.get_observations()
+    rec = None
+    if args.video and seed == args.seeds[0]:
+      from l2r_warp.viz import Recorder, robot_span
+
+      every = max(1, int(round(1.0 / (args.fps * e.dt))))
+      rec = Recorder(e.sim.mjm, args.video, 1.0 / (e.dt * every), distance=3 * robot_span(e.sim.xpos[0].cpu().numpy()))
+      count = [0]
+
+      def observe(dones, rec=rec, every=every, count=count):
+        if finished[0] or count[0] < 0:
+          return
+        if count[0] % every == 0:
+          rec.add(e.sim.qpos[0].cpu().numpy(), e.sim.qvel[0].cpu().numpy())
+        count[0] = -1 if bool(dones[0]) else count[0] + 1  # world 0's episode is over: stop
+
+      senv.observer = observe
     macro = senv.max_episode_length
     if args.seconds is not None:
       if args.seconds <= 0:
@@ -97,6 +121,11 @@ def main(argv=None) -> int:
         if bool(finished.all()):
           break
     S = torch.where(finished, S, ((e.sim.qpos[:, 0].cpu() - e.x_map_start) / e.L_map))
+    if rec is not None:
+      senv.observer = None
+      rec.close()
+      results["video"] = args.video
+      print(f"[evaluate] wrote {args.video}: {rec.frames} frames of world 0")
     s_list = [round(float(v), 4) for v in S]
     results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list),
                                    "switches": [len(s) for s in switches], "switch_x": switches}

@@ -42,23 +42,13 @@ def parse_args(argv=None):
   return p, args
 
 
-def _camera(env, mjm, distance: float, elevation: float = -20.0, azimuth: float = 120.0):
-  import mujoco
-
-  cam = mujoco.MjvCamera()
-  cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-  cam.trackbodyid = 1  # the robot's root
-  cam.distance, cam.elevation, cam.azimuth = distance, elevation, azimuth
-  return cam
-
-
 def main(argv=None) -> int:
   parser, args = parse_args(argv)
-  import mujoco
   import numpy as np
   import torch
 
   from l2r_warp.env import make_env
+  from l2r_warp.viz import Recorder, robot_span
   from tasks import get_task, list_tasks
 
   if args.task not in list_tasks():
@@ -68,7 +58,7 @@ def main(argv=None) -> int:
     parser.error(f"--subtask must be in [0, {len(task.subtasks)})")
   env = make_env(task, 1, device="cpu", subtask=args.subtask)
   sim = env.sim
-  mjm, mjd = sim.mjm, mujoco.MjData(sim.mjm)
+  mjm = sim.mjm
   J = sim.num_locks
 
   sessions = None
@@ -83,38 +73,27 @@ def main(argv=None) -> int:
   elif args.config == "expert":
     env.set_expert_configuration(args.subtask)
   size = float(mjm.stat.extent)
-  pts = sim.xpos[0, 1:].numpy()
-  robot_size = max(0.1, float(np.linalg.norm(pts.max(0) - pts.min(0))))  # the robot's span
-  renderer = mujoco.Renderer(mjm, height=args.height, width=args.width)
-
-  def frame(distance, elevation=-20.0, azimuth=120.0):
-    mjd.qpos[:] = sim.qpos[0].numpy()
-    mjd.qvel[:] = sim.qvel[0].numpy()
-    mujoco.mj_forward(mjm, mjd)
-    renderer.update_scene(mjd, camera=_camera(env, mjm, distance, elevation, azimuth))
-    return renderer.render()
-
+  robot_size = robot_span(sim.xpos[0].numpy())
   if args.still:
     import imageio.v2 as imageio
 
     for _ in range(5):
       env.step(torch.full((1, env.num_actions), args.action))
-    img = frame(distance=5 * robot_size, elevation=-35.0, azimuth=60.0)
+    rec = Recorder(mjm, None, width=args.width, height=args.height, distance=5 * robot_size, elevation=-35.0)
+    img = rec.render(sim.qpos[0].numpy(), sim.qvel[0].numpy())
+    rec.close()
     os.makedirs(os.path.dirname(os.path.abspath(args.still)), exist_ok=True)
     tmp = args.still + ".tmp.png"
     imageio.imwrite(tmp, img, format="png")
     os.replace(tmp, args.still)
-    renderer.close()
     print(f"wrote {args.still} ({size:.0f} m extent)")
     return 0
-
-  import imageio.v2 as imageio
 
   seconds = args.seconds or task.horizon
   steps = int(round(seconds / env.dt))
   every = max(1, int(round(1.0 / (args.fps * env.dt))))
-  tmp = args.out + ".tmp.mp4"
-  writer = imageio.get_writer(tmp, fps=max(1, round(1.0 / (env.dt * every))), macro_block_size=1)
+  rec = Recorder(mjm, args.out, 1.0 / (env.dt * every), args.width, args.height, distance=3 * robot_size)
+  ok = False
   try:
     obs = env.get_observations()
     for i in range(steps):
@@ -125,11 +104,10 @@ def main(argv=None) -> int:
         action = torch.full((1, env.num_actions), args.action)
       obs, _, dones, _ = env.step(action)
       if i % every == 0:
-        writer.append_data(frame(distance=3 * robot_size, elevation=-20.0, azimuth=60.0))
+        rec.add(sim.qpos[0].numpy(), sim.qvel[0].numpy())
+    ok = True
   finally:
-    writer.close()
-    renderer.close()
-  os.replace(tmp, args.out)
+    rec.close(keep=ok)
   print(f"wrote {args.out}: {steps} steps, S = {env.last_episode_S.item() if dones.item() else ((sim.qpos[0, 0].item() - env.x_map_start) / env.L_map):.3f}")
   return 0
 

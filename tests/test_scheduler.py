@@ -1,6 +1,7 @@
 """The scheduler: categorical distribution, switching penalty and transition, the decision
 interval, and a tiny end-to-end pipeline through train/pipeline.py and scripts/evaluate.py."""
 
+import ctypes.util
 import json
 import os
 import subprocess
@@ -115,9 +116,17 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     ev = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow", "--policy", str(rd),
           "--mode", mode, "--episodes", "2", "--seeds", "0", "1", "--seconds", "1.2", "--interval", "3", "--device", "cpu",
           "--json", str(out)]
+    video = mode == "hierarchy" and ctypes.util.find_library("OSMesa") is not None
+    if video:
+      ev += ["--video", str(tmp_path / "hier.mp4"), "--fps", "25"]
     res = subprocess.run(ev, capture_output=True, text=True, env=env, timeout=900)
     assert res.returncode == 0, res.stderr[-2000:]
     data = json.loads(out.read_text())
+    if video:  # world 0's episode: 1.2 s at 25 fps = 30 frames (all of them, then the file)
+      import imageio.v2 as imageio
+
+      assert len(imageio.mimread(tmp_path / "hier.mp4")) == 30 and data["video"].endswith("hier.mp4")
+      assert not list(tmp_path.glob("*.tmp*"))
     assert data["mode"] == mode and set(data["seeds"]) == {"0", "1"}
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
     if mode == "primitive":

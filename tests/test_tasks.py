@@ -201,3 +201,26 @@ def test_updown_term_is_capped_above_the_terrain_ahead():
   for _ in range(4):
     _, r, _, _ = paper.step(torch.zeros(1, paper.num_actions))
   assert r[0].item() < -0.5
+
+
+def test_wheel_leg_five_bar_loops_hold_the_locked_height():
+  """Wheel-leg's legs are closed five-bar loops (two servo cranks, two passive arms, a connect
+  at the axle). With both servos locked 30 deg apart from vertical the axle's depth below the
+  pivots is fixed by the loop: crank tips at x_a - c sin30 and x_b + c sin30, depth c cos30,
+  arms of length l meet sqrt(l^2 - (gap/2)^2) lower. The car then rests at that depth plus the
+  wheel radius (contact penetration < 2 mm), level, in every world, without locking a passive joint."""
+  from tasks import wheel_leg as wl
+
+  env, a = _expert("wheel-leg", 0, lambda n: 0.0)
+  assert not any(n.endswith("_passive") for n in env.sim.lockable) and env.sim.mjm.neq >= 4
+  s = math.radians(30)
+  xa, xb = wl.PIVOT_A[0] - wl.CRANK * math.sin(s), wl.PIVOT_B[0] + wl.CRANK * math.sin(s)
+  depth = wl.CRANK * math.cos(s) + math.sqrt(wl.ARM ** 2 - ((xb - xa) / 2) ** 2)
+  expect = depth + 0.03
+  for _ in range(30):
+    _, _, dones, _ = env.step(a)
+    assert not dones[0]
+  q = env.sim.qpos[0]
+  h = q[2].item() - env.ground(q[None, 0]).item()
+  assert expect - 0.002 < h < expect + 0.0005, (h, expect)
+  assert 1 - 2 * (q[4] ** 2 + q[5] ** 2).item() > math.cos(math.radians(3))

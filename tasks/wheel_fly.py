@@ -80,7 +80,7 @@ CAR = _cfg("car", 0.0, 0.0, props=0.0)
 DRONE = _cfg("drone", deg(90), 0.0)  # arms swing out to horizontal: propeller axes vertical
 BOAT = _cfg("boat", 0.0, deg(-90), side_z=True)  # propeller axes along x, thrust forward
 
-SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=(1.225, 1.5e-5), njmax=160)
+SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=(1.225, 1.5e-5), njmax=256)
 
 MOUNT = TaskSpec(
   id="wheel-fly-mount",

@@ -286,3 +286,13 @@ def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_inte
                                    "num_choices": int(num_choices)}},
     "critic": {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "relu", "obs_normalization": True},
   }
+
+
+def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, seed: int = 0, interval=None,
+                       switch_penalty=None) -> SchedulerEnv:
+  """A SchedulerEnv over the whole map of `task` (an id or TaskSpec) with the K primitives of
+  the run directory `primitives_dir` (subtask_<i>/model_*.pt), frozen."""
+  from l2r_warp.env import make_env
+
+  env = make_env(task if isinstance(task, str) else task.id, num_envs, device=device, seed=seed, subtask=None)
+  return SchedulerEnv(env, load_primitives(primitives_dir, env), interval=interval, switch_penalty=switch_penalty)

@@ -58,8 +58,7 @@ def main(argv=None) -> int:
     if ckpt is None:
       p.error(f"--hierarchy: no scheduler checkpoint in {sdir}")
     info = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "train"))
-    from scheduler import make_scheduler_env
+    from l2r_warp.scheduler import make_scheduler_env
 
     senv = make_scheduler_env(task, args.run, 1, args.device, 0, interval=info.get("interval"))
     runner = SchedulerRunner(senv, info["train_cfg"], log_dir=None, device=senv.env.sim.device)

@@ -31,19 +31,11 @@ def build_parser() -> argparse.ArgumentParser:
   return p
 
 
-def make_scheduler_env(task, primitives_dir: str, num_envs: int, device, seed: int, interval=None, switch_penalty=None):
-  from l2r_warp.env import make_env
-  from l2r_warp.scheduler import SchedulerEnv, load_primitives
-
-  env = make_env(task.id, num_envs, device=device, seed=seed, subtask=None)
-  return SchedulerEnv(env, load_primitives(primitives_dir, env), interval=interval, switch_penalty=switch_penalty)
-
-
 def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   import torch
 
   from l2r_warp.runner import SchedulerRunner, check_ranks_agree, rank_layout
-  from l2r_warp.scheduler import scheduler_train_cfg
+  from l2r_warp.scheduler import make_scheduler_env, scheduler_train_cfg
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed)

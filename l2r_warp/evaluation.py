@@ -1,0 +1,138 @@
+"""Roll a policy out over a task's full horizon from the map's start and measure the paper's
+S = (x - x_map_start) / L_map at each episode's end (crash or horizon).
+
+Policies, over the K primitives of a run directory (subtask_<i>/ and, for the hierarchy,
+scheduler/): `hierarchy` (the learned scheduler), `heuristic` (the rule that picks the
+primitive of the sub-terrain ahead) and `primitive` (one primitive for the whole map, no
+switching). Used by scripts/evaluate.py and scripts/compare.py.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+
+import torch
+
+MODES = ("hierarchy", "primitive", "heuristic")
+
+
+class EvaluationError(ValueError):
+  """Bad evaluation input (the message names the value and what is allowed)."""
+
+
+def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
+             device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25) -> dict:
+  """S per episode for each seed (one episode per world, `episodes` worlds), per-seed medians,
+  their median and standard deviation across seeds, the switches made and where (x).
+  `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set)."""
+  from l2r_warp.runner import SchedulerRunner, latest_checkpoint
+  from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env
+
+  if mode not in MODES:
+    raise EvaluationError(f"mode must be one of {MODES}, got {mode!r}")
+  if not os.path.isdir(policy_dir):
+    raise EvaluationError(f"policy {policy_dir!r} is not a directory")
+  sched_dir = os.path.join(policy_dir, "scheduler")
+  if mode == "hierarchy" and latest_checkpoint(sched_dir) is None:
+    raise EvaluationError(f"mode hierarchy needs a scheduler checkpoint in {sched_dir} (train it with train/scheduler.py)")
+  if seconds is not None and seconds <= 0:
+    raise EvaluationError(f"seconds must be > 0, got {seconds}")
+  if episodes < 1:
+    raise EvaluationError(f"episodes must be >= 1, got {episodes}")
+  seeds = list(seeds)
+  results = {"task": getattr(task, "id", task), "mode": mode, "policy": policy_dir, "L_map": None, "seeds": {}}
+  if mode == "primitive":
+    results["subtask"] = subtask
+  for seed in seeds:
+    senv = make_scheduler_env(task, policy_dir, episodes, device, seed, interval)
+    e = senv.env
+    if mode == "primitive":
+      ks = [k for k, pr in enumerate(senv.primitives) if pr.subtask == subtask]
+      if not ks:
+        raise EvaluationError(f"subtask {subtask}: no such primitive in {policy_dir} "
+                              f"(it has {sorted(p.subtask for p in senv.primitives)})")
+      senv.initial = ks[0]
+      senv.current.fill_(ks[0])
+      e.set_configuration(senv.masks[senv.current] > 0.5, senv.angles[senv.current])
+      act = lambda obs, k=ks[0]: torch.full((senv.num_envs, 1), float(k), device=e.sim.torch_device)  # noqa: E731
+    elif mode == "heuristic":
+      act = HeuristicScheduler(senv)
+    else:
+      ckpt = latest_checkpoint(sched_dir)
+      cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
+      runner = SchedulerRunner(senv, cfg, log_dir=None, device=e.sim.device)
+      runner.load(ckpt)
+      act = runner.get_inference_policy(device=e.sim.device)
+    results["L_map"] = e.L_map
+    N = senv.num_envs
+    finished = torch.zeros(N, dtype=torch.bool)
+    S = torch.zeros(N)
+    switches = [[] for _ in range(N)]
+    rec = _record_world0(senv, video, fps, finished) if video and seed == seeds[0] else None
+    macro = senv.max_episode_length
+    if seconds is not None:
+      macro = max(1, min(macro, int(round(seconds / (e.dt * senv.interval)))))
+    results["horizon_s"] = macro * senv.interval * e.dt
+    obs = senv.get_observations()
+    ok = False
+    try:
+      with torch.inference_mode():
+        for _ in range(macro):
+          x_before = e.sim.qpos[:, 0].cpu()
+          obs, _, dones, _ = senv.step(act(obs))
+          for i in torch.nonzero(senv.last_switched.cpu() & ~finished).flatten().tolist():
+            switches[i].append(round(float(x_before[i]), 3))
+          d = dones.bool().cpu() & ~finished
+          S = torch.where(d, e.last_episode_S.cpu(), S)
+          finished |= d
+          if bool(finished.all()):
+            break
+      ok = True
+    finally:
+      if rec is not None:  # the video appears only for a finished rollout
+        senv.observer = None
+        rec.close(keep=ok)
+    if rec is not None:
+      results["video"] = video
+      results["video_frames"] = rec.frames
+    S = torch.where(finished, S, (e.sim.qpos[:, 0].cpu() - e.x_map_start) / e.L_map)
+    s_list = [round(float(v), 4) for v in S]
+    results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list),
+                                   "switches": [len(s) for s in switches], "switch_x": switches}
+  medians = [v["median_S"] for v in results["seeds"].values()]
+  results["median_S"] = statistics.median(medians)
+  results["std_S_across_seeds"] = statistics.pstdev(medians) if len(medians) > 1 else 0.0
+  results["mean_switches"] = statistics.mean(n for v in results["seeds"].values() for n in v["switches"])
+  return results
+
+
+def _record_world0(senv, path: str, fps: int, finished: torch.Tensor):
+  """Hooks a Recorder on the scheduler env's control steps: world 0 until its episode ends."""
+  from l2r_warp.viz import Recorder, robot_span
+
+  e = senv.env
+  every = max(1, int(round(1.0 / (fps * e.dt))))
+  rec = Recorder(e.sim.mjm, path, 1.0 / (e.dt * every), distance=3 * robot_span(e.sim.xpos[0].cpu().numpy()))
+  count = [0]
+
+  def observe(dones):
+    if finished[0] or count[0] < 0:
+      return
+    if count[0] % every == 0:
+      rec.add(e.sim.qpos[0].cpu().numpy(), e.sim.qvel[0].cpu().numpy())
+    count[0] = -1 if bool(dones[0]) else count[0] + 1  # world 0's episode is over: stop
+
+  senv.observer = observe
+  return rec
+
+
+def write_json(results: dict, path: str) -> None:
+  """Atomic: a temporary file renamed into place."""
+  import json
+
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  tmp = f"{path}.tmp-{os.getpid()}"
+  with open(tmp, "w") as f:
+    json.dump(results, f, indent=1)
+  os.replace(tmp, path)

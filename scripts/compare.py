@@ -1,0 +1,81 @@
+#!/usr/bin/env python3
+"""The paper's comparison on one run: the learned hierarchy against the heuristic scheduler
+and each single primitive, over the task's full horizon from the map's start.
+
+  python scripts/compare.py --task car-leg-stairs --policy runs/car-leg-stairs/RUN \\
+      --episodes 64 --seeds 0 1 2 --json compare.json --markdown compare.md
+
+Writes all evaluations as one JSON ({"runs": {name: evaluate.py's JSON}, "best_primitive",
+"hierarchy_beats"}) and a markdown table (median S over seeds, its std across seeds, mean
+switches per episode), printed and, with --markdown, written to a file. Without a scheduler
+checkpoint the hierarchy row is left out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def table(task_id: str, runs: dict, summary: dict) -> str:
+  lines = [f"| {task_id} | median S | std across seeds | switches / episode |", "|---|---:|---:|---:|"]
+  for name, r in runs.items():
+    lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {r['mean_switches']:.2f} |")
+  if summary.get("hierarchy_beats") is not None:
+    lines.append("")
+    lines.append(f"Best single primitive: {summary['best_primitive']}. Hierarchy beats it: "
+                 f"{summary['hierarchy_beats']['best_primitive']}; beats the heuristic: {summary['hierarchy_beats']['heuristic']}.")
+  return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+  from evaluate import add_rollout_args
+
+  from l2r_warp.cli import resolve_task
+  from l2r_warp.evaluation import EvaluationError, evaluate, write_json
+  from l2r_warp.runner import latest_checkpoint
+
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  add_rollout_args(p)
+  p.add_argument("--json", required=True)
+  p.add_argument("--markdown", default=None)
+  args = p.parse_args(argv)
+  task = resolve_task(p, args)
+  if not os.path.isdir(args.policy):
+    p.error(f"--policy {args.policy!r} is not a directory")
+  subtasks = [i for i in range(len(task.subtasks)) if latest_checkpoint(os.path.join(args.policy, f"subtask_{i}"))]
+  if not subtasks:
+    p.error(f"--policy {args.policy!r} holds no subtask_<i>/model_*.pt primitives")
+  kw = dict(episodes=args.episodes, seeds=args.seeds, device=args.device, interval=args.interval, seconds=args.seconds)
+  runs = {}
+  try:
+    if latest_checkpoint(os.path.join(args.policy, "scheduler")):
+      runs["hierarchy"] = evaluate(task, args.policy, "hierarchy", **kw)
+    runs["heuristic"] = evaluate(task, args.policy, "heuristic", **kw)
+    for i in subtasks:
+      runs[f"primitive {i} ({task.subtasks[i].name})"] = evaluate(task, args.policy, "primitive", subtask=i, **kw)
+  except EvaluationError as err:
+    p.error(str(err))
+  prims = {k: v for k, v in runs.items() if k.startswith("primitive")}
+  best = max(prims, key=lambda k: prims[k]["median_S"])
+  summary = {"best_primitive": best, "hierarchy_beats": None}
+  if "hierarchy" in runs:
+    h = runs["hierarchy"]["median_S"]
+    summary["hierarchy_beats"] = {"best_primitive": h > prims[best]["median_S"], "heuristic": h > runs["heuristic"]["median_S"]}
+  write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary}, args.json)
+  md = table(task.id, runs, summary)
+  if args.markdown:
+    tmp = f"{args.markdown}.tmp-{os.getpid()}"
+    with open(tmp, "w") as f:
+      f.write(md)
+    os.replace(tmp, args.markdown)
+  print(md)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

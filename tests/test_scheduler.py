@@ -103,7 +103,8 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   env = dict(os.environ, PYTHONPATH=ROOT)
   run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
          "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
-         "--log-dir", str(tmp_path), "--run-name", "p"]
+         "--log-dir", str(tmp_path), "--run-name", "p", "--compare", "--eval-episodes", "2", "--eval-seeds", "0",
+         "--eval-seconds", "1.2"]
   res = subprocess.run(run, capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
   rd = tmp_path / "car-leg-narrow" / "p"
@@ -131,19 +132,14 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
     if mode == "primitive":
       assert data["seeds"]["0"]["switches"] == [0, 0]
-  # scripts/compare.py: every policy of the run in one table, the hierarchy against the others
-  cmp = [sys.executable, os.path.join(ROOT, "scripts", "compare.py"), "--task", "car-leg-narrow", "--policy", str(rd),
-         "--episodes", "2", "--seeds", "0", "--seconds", "1.2", "--interval", "3", "--device", "cpu",
-         "--json", str(tmp_path / "cmp.json"), "--markdown", str(tmp_path / "cmp.md")]
-  res = subprocess.run(cmp, capture_output=True, text=True, env=env, timeout=900)
-  assert res.returncode == 0, res.stderr[-2000:]
-  c = json.loads((tmp_path / "cmp.json").read_text())
+  # --compare ran scripts/compare.py: every policy of the run in one table, the hierarchy against the others
+  c = json.loads((rd / "compare.json").read_text())
   names = ["hierarchy", "heuristic", "primitive 0 (plane)", "primitive 1 (lane)"]
-  assert list(c["runs"]) == names
+  assert list(c["runs"]) == names and all(abs(r["horizon_s"] - 1.2) < 0.13 for r in c["runs"].values())
   prim = {k: c["runs"][k]["median_S"] for k in names[2:]}
   assert c["best_primitive"] == max(prim, key=prim.get)
   assert c["hierarchy_beats"]["best_primitive"] == (c["runs"]["hierarchy"]["median_S"] > max(prim.values()))
-  md = (tmp_path / "cmp.md").read_text()
+  md = (rd / "compare.md").read_text()
   assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md
   # export everything from the run's checkpoints; the hierarchy then runs from ONNX alone
   ex = [sys.executable, os.path.join(ROOT, "scripts", "export_onnx.py"), "--task", "car-leg-narrow", "--run", str(rd),

@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """The whole method on one task: the K primitives (one after another), then the scheduler,
-with logs and checkpoints in one run directory <log-dir>/<task>/<run>/.
+with logs and checkpoints in one run directory <log-dir>/<task>/<run>/; with --compare, then
+the paper's comparison (scripts/compare.py: hierarchy vs heuristic vs each primitive) into
+<run>/compare.json and <run>/compare.md.
 
-  python train/pipeline.py --task car-leg-stairs --num-envs 4096 --max-iterations 500
+  python train/pipeline.py --task car-leg-stairs --num-envs 4096 --max-iterations 500 --compare
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ def main(argv=None) -> int:
   p.add_argument("--no-eps-greedy", action="store_true")
   p.add_argument("--no-stage-opt", action="store_true")
   p.add_argument("--small", action="store_true")
+  p.add_argument("--compare", action="store_true", help="evaluate hierarchy, heuristic and each primitive at the end")
+  p.add_argument("--eval-episodes", type=positive, default=64, help="with --compare: worlds (episodes) per seed")
+  p.add_argument("--eval-seeds", type=int, nargs="+", default=[0, 1, 2], help="with --compare")
+  p.add_argument("--eval-seconds", type=float, default=None, help="with --compare: horizon (default: the task's)")
   args = p.parse_args(argv)
   task = resolve_task(p, args)
   args.resume = False
@@ -38,6 +44,20 @@ def main(argv=None) -> int:
   args.max_iterations = args.scheduler_iterations or args.max_iterations
   sched_cli.train_scheduler(args, task, run_dir, os.path.join(run_dir, "scheduler"))
   print(f"[pipeline] {task.id}: primitives and scheduler in {run_dir}")
+  if args.compare and int(os.getenv("RANK", "0")) == 0:
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scripts"))
+    import compare
+
+    cmp = ["--task", task.id, "--policy", run_dir, "--episodes", str(args.eval_episodes), "--seeds",
+           *map(str, args.eval_seeds), "--json", os.path.join(run_dir, "compare.json"),
+           "--markdown", os.path.join(run_dir, "compare.md")]
+    if args.device:
+      cmp += ["--device", args.device]
+    if args.interval:
+      cmp += ["--interval", str(args.interval)]
+    if args.eval_seconds is not None:
+      cmp += ["--seconds", str(args.eval_seconds)]
+    return compare.main(cmp)
   return 0
 
 

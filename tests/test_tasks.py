@@ -1,6 +1,7 @@
 """The paper's seven tasks as rsl-rl environments: shapes, rewards, resets, configurations,
 and physical sanity of the domain experts' configurations."""
 
+import dataclasses
 import math
 
 import pytest
@@ -56,13 +57,15 @@ def test_env_contract(task_id):
   _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
   assert dones[0].item() == 1 and extras["time_outs"][0].item()
   assert env.episode_length_buf[0].item() == 0
-  # crash: a base far below the ground ends the episode, is not a time-out, gets the penalty
-  q = sim.qpos.clone()
-  q[1, 2] -= 50.0
-  sim.reset(env_ids=[1], qpos=q[1:2])
+  # crash: a base below min_height ends the episode, is not a time-out, gets the penalty. The
+  # bound is raised above the robots (rather than the robot pushed into the ground, whose
+  # contact impulse would make the locomotion term arbitrary); both worlds are at rest.
+  env.task = dataclasses.replace(task, termination=dataclasses.replace(task.termination, min_height=5.0))
   _, rew, dones, extras = env.step(torch.zeros(2, env.num_actions))
-  assert dones[1].item() == 1 and not extras["time_outs"][1].item()
-  assert rew[1].item() < -task.reward.crash_penalty / 2
+  env.task = task
+  assert dones.tolist() == [1, 1] and not extras["time_outs"].any()
+  assert (rew < -task.reward.crash_penalty / 2).all(), rew
+  assert (rew > -task.reward.crash_penalty * 1.5).all(), rew  # the penalty once, not more
   assert sim.qpos[1, 0].item() == pytest.approx(env.start_x[1].item(), abs=1e-4)  # back at its start
 
 

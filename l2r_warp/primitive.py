@@ -149,6 +149,20 @@ class DesignTails(nn.Module):
     return mask, self.squash(self.angle_actor(torch.cat([o_t, mask], dim=-1)))
 
 
+@torch.no_grad()
+def design_summary(design: DesignTails, o_t: torch.Tensor, names) -> dict:
+  """What the design tails would build, by joint name: each joint's lock probability (mean over
+  the rows of o_t [n, T]) and the deterministic configuration at o_t[0] (locked joints with their
+  angles in degrees, and the free ones). For logs: a premature "lock everything" shows here."""
+  p = torch.sigmoid(design.mask_actor(o_t)).mean(0)
+  mask, angles = design.deterministic(o_t[:1])
+  return {
+    "p_lock": {n: round(float(v), 6) for n, v in zip(names, p)},
+    "locked_deg": {n: round(math.degrees(float(a)), 2) for n, a, m in zip(names, angles[0], mask[0]) if m > 0.5},
+    "free": [n for n, m in zip(names, mask[0]) if m <= 0.5],
+  }
+
+
 def joint_ranges(sim) -> torch.Tensor:
   """Lock-angle ranges of the lockable joints; unlimited joints get [-pi, pi]."""
   r = torch.as_tensor(sim.lock_range, dtype=torch.float32).clone()

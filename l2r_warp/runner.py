@@ -5,6 +5,7 @@ checkpoints, resume and ONNX export, and the default training configuration (Tab
 from __future__ import annotations
 
 import glob
+import json
 import os
 import re
 
@@ -122,10 +123,24 @@ class AtomicRunner(OnPolicyRunner):
 
 
 class PrimitiveRunner(AtomicRunner):
+  """Also appends the design tails' state to <log_dir>/design.jsonl at every checkpoint (lock
+  probability per joint, the deterministic configuration by name): the curve of what the
+  primitive is building, next to tensorboard's scalars."""
+
   def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
     per_it = self.cfg["num_steps_per_env"] * self.env.num_envs
     self.alg.total_steps = self.alg.env_steps + num_learning_iterations * per_it
     super().learn(num_learning_iterations, init_at_random_ep_len)
+
+  def save(self, path: str, infos: dict | None = None) -> None:
+    super().save(path, infos)
+    from l2r_warp.primitive import design_summary
+
+    row = {"iteration": self.current_learning_iteration, "env_steps": self.alg.env_steps,
+           "mean_S_last_episode": round(float(self.env.last_episode_S.mean()), 5),
+           **design_summary(self.alg.design, self.alg.pending["o_t"], self.env.sim.lockable)}
+    with open(os.path.join(os.path.dirname(path), "design.jsonl"), "a") as f:
+      f.write(json.dumps(row) + "\n")
 
 
 class SchedulerRunner(AtomicRunner):

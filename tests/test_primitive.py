@@ -172,6 +172,16 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
   assert ckpt.exists() and not list(out.glob("*.tmp-*"))
   meta = json.loads((out / "onnx" / "primitive.json").read_text())
   assert meta["task"] == "car-leg-stairs" and len(meta["lockable_joints"]) == 20
+  # design.jsonl: one row per checkpoint, the last one at the last iteration; every world starts
+  # at the same pose here, so a joint is locked in the deterministic configuration iff p > 0.5
+  rows = [json.loads(line) for line in (out / "design.jsonl").read_text().splitlines()]
+  last = rows[-1]
+  assert last["iteration"] == 1 and last["env_steps"] == 2 * 24 * 8
+  assert list(last["p_lock"]) == meta["lockable_joints"]
+  assert sorted([*last["locked_deg"], *last["free"]]) == sorted(meta["lockable_joints"])
+  clear = {n for n, p in last["p_lock"].items() if abs(p - 0.5) > 1e-5}  # not rounded onto 0.5
+  assert {n for n in clear if last["p_lock"][n] > 0.5} == set(last["locked_deg"]) & clear
+  assert all(abs(a) <= 45.0 + 1e-3 for n, a in last["locked_deg"].items() if not n.endswith("_wheel"))
 
   # rebuild the torch modules from the checkpoint and compare with onnxruntime
   from l2r_warp.export import AngleHead, ControlHead, MaskHead

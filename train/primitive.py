@@ -39,6 +39,7 @@ def train_one(args, task, subtask: int, run_dir: str):
 
   from l2r_warp.env import make_env
   from l2r_warp.export import export_primitive
+  from l2r_warp.primitive import design_summary
   from l2r_warp.runner import PrimitiveRunner, check_ranks_agree, primitive_train_cfg, rank_layout
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
@@ -58,11 +59,12 @@ def train_one(args, task, subtask: int, run_dir: str):
   check_ranks_agree(runner, "primitive")
   if rank != 0:
     return out
-  meta = export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
+  export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
+  design = design_summary(runner.alg.design, env.get_observations()["task"][:1], env.sim.lockable)
   steps = args.max_iterations * args.num_steps_per_env * args.num_envs
   print(f"[primitive] {task.id} sub-task {subtask} ({task.subtasks[subtask].name}): {steps} env steps in {wall:.1f} s "
         f"({steps / wall:.0f} env-steps/s with learning); S of last episodes {env.last_episode_S.mean().item():.3f}; "
-        f"configuration {meta['deterministic_configuration']['mask']}; exported {out}/onnx")
+        f"locked {design['locked_deg']} (deg), free {design['free']}; exported {out}/onnx")
   return out
 
 

@@ -72,10 +72,12 @@ class ReconfigEnv(VecEnv):
     self.device = device or default_device()
     self.num_envs = int(num_envs)
     spec, fluid, media = build_spec(task)
+    # ceilings and walls end an episode on touch, at any physics sub-step (Simulator.touched)
+    touch = [g.name for g in spec.geoms if g.name.startswith(("ceil/", "wall/"))]
     self.sim = Simulator(
       spec, self.num_envs, device=self.device, media=media, lockable=task.robot.lockable,
       decimation=task.sim.decimation, fluid_coeffs=fluid or None, power_limits=task.robot.power_limits,
-      njmax=task.sim.njmax, nconmax=task.sim.nconmax,
+      njmax=task.sim.njmax, nconmax=task.sim.nconmax, touch_geoms=touch,
       transition=TransitionConfig(kp=task.scheduler.kp, kd=task.scheduler.kd, tol_q=task.scheduler.tol_q,
                                   tol_v=task.scheduler.tol_v, max_steps=task.scheduler.max_steps),
     )
@@ -103,14 +105,6 @@ class ReconfigEnv(VecEnv):
     self._subtask_x = torch.tensor(
       [st.x if st.x is not None else seg[st.segment][0] + st.offset for st in task.subtasks], device=dev
     )
-    names = [sim.mjm.geom(i).name for i in range(sim.mjm.ngeom)]
-    self._bad_geom = torch.tensor([n.startswith(("ceil/", "wall/")) for n in names], device=dev)
-    import warp as wp
-
-    d = sim.d  # zero-copy views of MJWarp's contact buffers (fixed size: made once)
-    self._contact_geom, self._contact_world = wp.to_torch(d.contact.geom), wp.to_torch(d.contact.worldid)
-    self._nacon = wp.to_torch(d.nacon)
-    self._contact_slot = torch.arange(self._contact_geom.shape[0], device=dev)
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
@@ -222,14 +216,6 @@ class ReconfigEnv(VecEnv):
     return TensorDict({"task": terrain, "design": design, "state": state}, batch_size=[self.num_envs], device=sim.torch_device)
 
   # ------------------------------------------------------------------ step
-  def _contact_flags(self) -> torch.Tensor:
-    geom, world = self._contact_geom.long(), self._contact_world.long()
-    valid = self._contact_slot < self._nacon[0]
-    hit = valid & (self._bad_geom[geom[:, 0].clamp(min=0)] | self._bad_geom[geom[:, 1].clamp(min=0)])
-    flags = torch.zeros(self.num_envs, device=geom.device)
-    flags.index_add_(0, world.clamp(0, self.num_envs - 1), hit.float())
-    return flags > 0
-
   def step(self, actions: torch.Tensor):
     sim, t = self.sim, self.task
     sim.step(actions.clamp(-1.0, 1.0))
@@ -280,7 +266,7 @@ class ReconfigEnv(VecEnv):
       term |= y.abs() > tm.max_lateral
     term |= z > self.ceiling(x)
     if tm.contact:
-      term |= self._contact_flags()
+      term |= sim.touched
     time_out = self.episode_length_buf >= self.max_episode_length
     rew = torch.where(term, rew - r.crash_penalty, rew)
     rew = torch.where(finite, rew, torch.full_like(rew, -r.crash_penalty))

@@ -25,6 +25,7 @@ import mujoco_warp as mjw
 from mujoco_warp._src.types import OverflowType
 
 from kernels.fluid import launch_fluid
+from kernels.contact import launch_touch
 from kernels.lock import launch_apply_lock, launch_ctrl
 from kernels.transition import launch_start_transition, launch_transition
 from l2r_warp.fluid import build_fluid_geoms
@@ -115,6 +116,8 @@ class Simulator:
     check_overflow_every: check MJWarp's overflow flags every this many control steps (one
       host read); 0: only when `check_overflow()` is called.
     graph: capture the control step as a CUDA graph (default: on CUDA).
+    touch_geoms: geom names whose contacts are flagged: `touched` [N] is True for the worlds
+      where one of them was in contact at any physics sub-step of the last control step.
   """
 
   def __init__(
@@ -136,6 +139,7 @@ class Simulator:
     naconmax: int | None = None,
     check_overflow_every: int = 1000,
     graph: bool | None = None,
+    touch_geoms: Sequence[str] | None = None,
   ):
     if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
       raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -183,6 +187,12 @@ class Simulator:
 
     self.nu = mjm.nu
     self._host_tables(mjm, power_limits or {})
+    geom_names = [mjm.geom(i).name for i in range(mjm.ngeom)]
+    unknown = sorted(set(touch_geoms or ()) - set(geom_names))
+    if unknown:
+      raise ValueError(f"touch_geoms {unknown} are not geoms of the model")
+    self.touch_geoms = list(touch_geoms or ())
+    touch_flag = np.array([int(n in set(self.touch_geoms)) for n in geom_names] or [0], np.int32)
 
     with wp.ScopedDevice(self.wp_device):
       self.m = mjw.put_model(mjm, batch_sizes={"eq_data": self.num_envs})
@@ -190,6 +200,8 @@ class Simulator:
         njmax = mjw._src.io._default_njmax(mjm) + self.num_locks
       self.d = mjw.put_data(mjm, self.mjd, nworld=self.num_envs, nconmax=nconmax, njmax=njmax, naconmax=naconmax)
       self._alloc_buffers(mjm, fluid_coeffs, fluid_cells, fluid_groups)
+      self._touch_geom = wp.array(touch_flag, dtype=int)
+      self._touched = wp.zeros(self.num_envs, dtype=int)
     self.njmax = njmax
     if media is not None:
       self.m.callback.passive = self._passive
@@ -366,12 +378,15 @@ class Simulator:
     self._world_sel_t = t(self._world_sel)
     self._reset_mask_t = t(self._reset_mask)
     self.body_rootid = torch.as_tensor(self.mjm.body_rootid, device=self.torch_device, dtype=torch.long)
+    self._touched_t = t(self._touched)
 
   # ------------------------------------------------------------------ physics
   def _passive(self, m, d):
     launch_fluid(m, d, self._wfg, self._wmedia, self._xfrc_extra)
 
   def _physics_step(self):
+    if self.touch_geoms:
+      self._touched.zero_()
     for _ in range(self.decimation):
       if self.num_locks:
         launch_transition(self)
@@ -380,6 +395,14 @@ class Simulator:
       if self.media is None:
         wp.copy(self.d.xfrc_applied, self._xfrc_extra)
       mjw.step(self.m, self.d)
+      if self.touch_geoms:
+        launch_touch(self)
+
+  @property
+  def touched(self) -> torch.Tensor:
+    """[N] bool: a `touch_geoms` geom was in contact at some sub-step of the last control step
+    (MJWarp's collision pass at the start of each sub-step)."""
+    return self._touched_t > 0
 
   @contextlib.contextmanager
   def _scoped(self):

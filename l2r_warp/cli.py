@@ -16,6 +16,16 @@ def positive(v: str) -> int:
   return iv
 
 
+def positive_float(v: str) -> float:
+  try:
+    fv = float(v)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be a positive number, got {v!r}") from None
+  if not fv > 0 or fv == float("inf"):
+    raise argparse.ArgumentTypeError(f"must be a positive finite number, got {v}")
+  return fv
+
+
 def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations: int = 500):
   p.add_argument("--task", default=None, help="task id (default: the registry's default task)")
   p.add_argument("--num-envs", type=positive, default=num_envs)
@@ -26,6 +36,10 @@ def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations:
   p.add_argument("--run-name", default=None, help="default: a timestamp")
   p.add_argument("--num-steps-per-env", type=positive, default=24)
   p.add_argument("--save-interval", type=positive, default=50)
+  p.add_argument("--max-seconds", type=positive_float, default=None,
+                 help="stop a training after the first iteration that ends this many seconds after it began "
+                      "(a final checkpoint and the export as usual; the eps-greedy schedule still spans "
+                      "--max-iterations)")
 
 
 def resolve_task(p: argparse.ArgumentParser, args):

@@ -8,6 +8,7 @@ import glob
 import json
 import os
 import re
+import time
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
@@ -74,10 +75,47 @@ def latest_checkpoint(run_dir: str) -> str | None:
   return max(found)[1] if found else None
 
 
+class TimeBudgetReached(Exception):
+  """Raised inside rsl-rl's loop when `AtomicRunner.time_budget_s` has passed."""
+
+
 class AtomicRunner(OnPolicyRunner):
-  """OnPolicyRunner whose checkpoints are atomic and carry the training config; `resume`.
+  """OnPolicyRunner whose checkpoints are atomic and carry the training config; `resume`;
+  `time_budget_s` (None: off): training stops after the first iteration that ends that many
+  seconds after `learn()` began, with a final checkpoint as if it had been the last (under
+  torchrun every rank stops at the same iteration: the ranks agree by an all-reduce).
   Under torchrun it also runs on CPU processes (gloo), e.g. for tests; on GPUs it is rsl-rl's
   NCCL set-up (one GPU per rank, device cuda:LOCAL_RANK)."""
+
+  time_budget_s: float | None = None
+  stopped_early: bool = False
+
+  def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    if not self.time_budget_s:
+      return super().learn(num_learning_iterations, init_at_random_ep_len)
+    t0, log = time.monotonic(), self.logger.log
+
+    def log_then_check(*args, **kwargs):
+      log(*args, **kwargs)
+      stop = time.monotonic() - t0 >= self.time_budget_s
+      if self.is_distributed:
+        flag = torch.tensor([float(stop)], device=self.device)
+        torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+        stop = bool(flag.item())
+      if stop:
+        raise TimeBudgetReached
+
+    self.logger.log = log_then_check
+    try:
+      super().learn(num_learning_iterations, init_at_random_ep_len)
+    except TimeBudgetReached:
+      self.stopped_early = True
+      if self.logger.writer is not None:
+        self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))
+        self.logger.stop_logging_writer()
+      print(f"time budget of {self.time_budget_s:.0f} s reached after iteration {self.current_learning_iteration}")
+    finally:
+      self.logger.log = log
 
   def _configure_multi_gpu(self) -> None:
     world = int(os.getenv("WORLD_SIZE", "1"))

@@ -214,8 +214,25 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
   assert len(meta["deterministic_configuration"]["mask"]) == J
 
 
+def test_train_primitive_stops_at_its_time_budget(tmp_path):
+  """--max-seconds: with a budget shorter than one iteration, training stops after iteration 0
+  of 50 and still writes its final checkpoint, design row and ONNX export."""
+  cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "4",
+         "--max-iterations", "50", "--max-seconds", "0.001", "--num-steps-per-env", "4", "--device", "cpu", "--small",
+         "--log-dir", str(tmp_path), "--run-name", "t"]
+  res = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  out = tmp_path / "car-leg-stairs" / "t" / "subtask_0"
+  assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
+  assert "time budget of 0 s reached after iteration 0" in res.stdout
+  assert "16 env steps" in res.stdout  # 4 worlds x 4 steps: one iteration
+  assert json.loads((out / "design.jsonl").read_text().splitlines()[-1])["iteration"] == 0
+  assert (out / "onnx" / "primitive.json").exists()
+
+
 @pytest.mark.parametrize("args,msg", [
   (["--task", "nope"], "unknown task"),
+  (["--max-seconds", "0"], "positive"),
   (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),
   (["--num-envs", "0"], "positive integer"),
   (["--max-iterations", "-3"], "positive integer"),

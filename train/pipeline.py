@@ -19,11 +19,13 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main(argv=None) -> int:
-  from l2r_warp.cli import add_common, positive, resolve_task
+  from l2r_warp.cli import add_common, positive, positive_float, resolve_task
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
   p.add_argument("--scheduler-iterations", type=positive, default=None, help="default: --max-iterations")
+  p.add_argument("--scheduler-max-seconds", type=positive_float, default=None,
+                 help="time budget of the scheduler's training (default: --max-seconds, which bounds each primitive)")
   p.add_argument("--interval", type=positive, default=None)
   p.add_argument("--switch-penalty", type=float, default=None)
   p.add_argument("--no-eps-greedy", action="store_true")
@@ -42,6 +44,7 @@ def main(argv=None) -> int:
   run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
   prim_cli.train_all(args, task, run_dir, range(len(task.subtasks)))
   args.max_iterations = args.scheduler_iterations or args.max_iterations
+  args.max_seconds = args.scheduler_max_seconds or args.max_seconds
   sched_cli.train_scheduler(args, task, run_dir, os.path.join(run_dir, "scheduler"))
   print(f"[pipeline] {task.id}: primitives and scheduler in {run_dir}")
   if args.compare and int(os.getenv("RANK", "0")) == 0:

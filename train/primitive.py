@@ -53,7 +53,8 @@ def train_one(args, task, subtask: int, run_dir: str):
   runner = PrimitiveRunner(env, cfg, log_dir=out, device=env.sim.device)
   if args.resume:
     print(f"resuming from {runner.resume(out)}")
-  t0 = time.time()
+  runner.time_budget_s = getattr(args, "max_seconds", None)
+  t0, steps0 = time.time(), runner.alg.env_steps
   runner.learn(args.max_iterations)
   wall = time.time() - t0
   check_ranks_agree(runner, "primitive")
@@ -61,7 +62,7 @@ def train_one(args, task, subtask: int, run_dir: str):
     return out
   export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
   design = design_summary(runner.alg.design, env.get_observations()["task"][:1], env.sim.lockable)
-  steps = args.max_iterations * args.num_steps_per_env * args.num_envs
+  steps = runner.alg.env_steps - steps0  # this rank's worlds (all of them without torchrun)
   print(f"[primitive] {task.id} sub-task {subtask} ({task.subtasks[subtask].name}): {steps} env steps in {wall:.1f} s "
         f"({steps / wall:.0f} env-steps/s with learning); S of last episodes {env.last_episode_S.mean().item():.3f}; "
         f"locked {design['locked_deg']} (deg), free {design['free']}; exported {out}/onnx")

@@ -47,12 +47,14 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)  # rsl-rl: rank 0 writes
   if args.resume:
     print(f"resuming from {runner.resume(out_dir)}")
-  t0 = time.time()
+  runner.time_budget_s = getattr(args, "max_seconds", None)
+  t0, it0 = time.time(), runner.current_learning_iteration
   runner.learn(args.max_iterations)
   check_ranks_agree(runner, "scheduler")
   if rank != 0:
     return out_dir
-  print(f"[scheduler] {task.id}: {args.max_iterations} iterations in {time.time() - t0:.1f} s over {senv.K} primitives; "
+  its = runner.current_learning_iteration - it0 + 1
+  print(f"[scheduler] {task.id}: {its} iterations in {time.time() - t0:.1f} s over {senv.K} primitives; "
         f"S of last episodes {senv.env.last_episode_S.mean().item():.3f}; checkpoints in {out_dir}")
   return out_dir
 

@@ -146,12 +146,21 @@ def bench_task(args, device: str, card: str):
     dt = time.perf_counter() - t0
     rate = n * steps * sim.decimation / dt
     sim.check_overflow()
+    finite = bool(torch.isfinite(sim.qpos).all())
+    # the env's own Simulator.step alone (locks, fluid, touch flags; no observation, reward or
+    # reset): splits the env's cost over raw into our kernels and the env's torch work
+    t0 = time.perf_counter()
+    for _ in range(steps):
+      sim.step(torch.rand(n, env.num_actions, generator=gen, device=sim.torch_device) * 2 - 1)
+    _sync(device)
+    sim_rate = n * steps * sim.decimation / (time.perf_counter() - t0)
     print(json.dumps({
       "figure": "task_env_step", "task": task.id, "num_envs": n, "env_steps": n * steps,
       "env_steps_per_s": round(n * steps / dt), "physics_steps_per_s": round(rate),
       "raw_mjwarp_physics_steps_per_s": round(raw), "ratio_vs_raw": round(rate / raw, 3),
+      "sim_step_physics_steps_per_s": round(sim_rate), "sim_ratio_vs_raw": round(sim_rate / raw, 3),
       "crashes": int(crashes.item()), "nonfinite_resets": int((env.nonfinite_resets - nonfinite0).item()),
-      "finite": bool(torch.isfinite(sim.qpos).all()), "integrator": task.sim.integrator,
+      "finite": finite, "integrator": task.sim.integrator,
       "timestep": task.sim.timestep, "decimation": task.sim.decimation, "device": card,
     }), flush=True)
 

@@ -163,7 +163,7 @@ def test_bench_task_mode_reports_env_against_raw(tmp_path):
   assert res.returncode == 0, res.stderr[-2000:]
   row = json.loads([l for l in res.stdout.splitlines() if l.startswith("{")][-1])
   assert row["figure"] == "task_env_step" and row["env_steps"] == 6 and row["finite"]
-  assert row["raw_mjwarp_physics_steps_per_s"] > 0 and row["ratio_vs_raw"] > 0
+  assert row["raw_mjwarp_physics_steps_per_s"] > 0 and row["ratio_vs_raw"] > 0 and row["sim_ratio_vs_raw"] > 0
 
 
 def test_updown_term_is_capped_above_the_terrain_ahead():

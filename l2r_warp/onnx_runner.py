@@ -69,4 +69,5 @@ class OnnxHierarchy:
         current = np.where(done, self.meta["initial"], current)
         env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]),
                               validate=False, env_mask=torch.from_numpy(done).to(env.sim.torch_device))
+        obs["design"] = env.get_observations()["design"].cpu().numpy()
     return np.array(choices), env.sim.qpos.cpu().numpy()

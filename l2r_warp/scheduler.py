@@ -230,22 +230,25 @@ class SchedulerEnv(VecEnv):
     done_any = torch.zeros(self.num_envs, dtype=torch.bool, device=total.device)
     time_out = torch.zeros_like(done_any)
     extras = {}
+    J = e.sim.num_locks
     for _ in range(self.interval):
       act = self._controls(self._obs)
       self._obs, rew, dones, extras = e.step(act)
+      # a world that ended restarts at the map's start in the initial configuration at once
+      # (its initial primitive drives the rest of this interval; the next decision is its first)
+      d = dones.bool()
+      self.current = torch.where(d, torch.full_like(self.current, self.initial), self.current)
+      e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=d)
+      self._obs["design"] = torch.cat([e.sim.lock_mask, e.sim.lock_angle], dim=1) if J else self._obs["design"]
       if self.observer is not None:
         self.observer(dones)
       alive = ~done_any
       total = total + torch.where(alive, rew, torch.zeros_like(rew))
       time_out |= alive & extras["time_outs"]
-      done_any |= dones.bool()
+      done_any |= d
     self.episode_length_buf += 1
     self.episode_length_buf.masked_fill_(done_any, 0)
-    # a world that ended restarts at the map's start in the initial configuration
-    restart = done_any
-    self.current = torch.where(restart, torch.full_like(self.current, self.initial), self.current)
-    e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=restart)
-    self.switches.masked_fill_(restart, 0)
+    self.switches.masked_fill_(done_any, 0)
     log = dict(extras.get("log", {}))
     log["/switches"] = self.switches.float().mean()
     log["/switch_rate"] = switch.float().mean()

@@ -86,6 +86,32 @@ def test_scheduler_acts_every_interval_steps():
   assert obs["policy"].shape == (2, 1 + 75 + s.env.get_observations()["state"].shape[-1] + K + 1)
 
 
+def test_a_world_that_ends_mid_interval_restarts_in_the_initial_configuration():
+  """World 0 runs configuration 1 (folded legs); its episode times out at the 2nd of 4 control
+  steps of an interval. From that control step on it holds configuration 0's locks, its policy
+  observation says so, and the scheduler's current choice is 0; world 1 is untouched."""
+  s = _sched(interval=4, penalty=1.0)
+  e = s.env
+  J = e.sim.num_locks
+  for _ in range(40):  # switch world 0 to configuration 1 and let the transition finish
+    s.step(torch.tensor([[1.0], [0.0]]))
+    if not bool(e.sim.transition_active[0]):
+      break
+  assert torch.allclose(e.sim.lock_angle[0], s.angles[1], atol=1e-5)
+  assert not torch.allclose(s.angles[0], s.angles[1], atol=1e-3)
+  e.episode_length_buf[0] = e.max_episode_length - 2
+  seen = []
+  s.observer = lambda dones: seen.append((bool(dones[0]), e.sim.lock_angle[0].clone(), s._obs["design"][0, J:].clone(),
+                                          int(s.current[0]), e.sim.lock_angle[1].clone()))
+  _, _, dones, extras = s.step(torch.tensor([[1.0], [0.0]]))
+  assert [d for d, *_ in seen] == [False, True, False, False]
+  assert dones.tolist() == [1, 0] and bool(extras["time_outs"][0])
+  for k, (_, angle, design, current, other) in enumerate(seen):
+    want = s.angles[0] if k >= 1 else s.angles[1]
+    assert torch.allclose(angle, want, atol=1e-5) and torch.allclose(design, angle) and current == (0 if k else 1)
+    assert torch.allclose(other, s.angles[0], atol=1e-5)
+
+
 def test_heuristic_picks_the_primitive_of_the_terrain_ahead():
   s = _sched()
   h = HeuristicScheduler(s, lookahead=2.0)

@@ -36,6 +36,22 @@ class AngleHead(nn.Module):
     return self.lo + (self.hi - self.lo) * (torch.tanh(u) + 1.0) * 0.5
 
 
+class FixedHead(nn.Module):
+  """A constant row per input row (a fixed configuration's mask or angles), batch kept dynamic."""
+
+  def __init__(self, value: torch.Tensor):
+    super().__init__()
+    self.register_buffer("value", value.detach().float().clone())
+
+  def forward(self, task, mask=None):
+    return self.value.expand(task.shape[0], -1) + 0.0 * task[:, :1]
+
+
+class _FixedAngleHead(FixedHead):
+  def forward(self, task, mask):
+    return self.value.expand(task.shape[0], -1) + 0.0 * (task[:, :1] + mask[:, :1])
+
+
 class ControlHead(nn.Module):
   def __init__(self, actor):
     super().__init__()
@@ -88,8 +104,8 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
   """Writes mask.onnx, angle.onnx, control.onnx and primitive.json into out_dir."""
   design, actor = alg.design, alg.get_policy()
   obs = env.get_observations()
-  with torch.no_grad():
-    mask, angles = design.deterministic(obs["task"][:1])
+  fixed = getattr(alg, "fixed_design", None)
+  mask, angles = alg.deterministic_configuration(obs["task"][:1])
   sim = env.sim
   meta = {
     "task": env.task.id,
@@ -106,14 +122,17 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
       "control_input_order": list(actor.obs_groups),
     },
     "deterministic_configuration": {"mask": mask[0].bool().tolist(), "angles": angles[0].tolist(),
-                                    "from": "o_t at the sub-task's start"},
+                                    "from": "fixed (the domain expert's)" if fixed is not None else
+                                    "o_t at the sub-task's start"},
     "control_dt": env.dt,
     "action_range": [-1.0, 1.0],
   }
   with _atomic_dir(out_dir, meta, "primitive.json") as tmp:
     T, J, S = obs["task"].shape[-1], sim.num_locks, obs["state"].shape[-1]
-    _onnx(MaskHead(design), (torch.zeros(1, T),), os.path.join(tmp, "mask.onnx"), ["task"], ["mask_prob"], meta)
-    _onnx(AngleHead(design), (torch.zeros(1, T), torch.zeros(1, J)), os.path.join(tmp, "angle.onnx"), ["task", "mask"],
+    mask_head = FixedHead(fixed[0]) if fixed is not None else MaskHead(design)
+    angle_head = _FixedAngleHead(fixed[1]) if fixed is not None else AngleHead(design)
+    _onnx(mask_head, (torch.zeros(1, T),), os.path.join(tmp, "mask.onnx"), ["task"], ["mask_prob"], meta)
+    _onnx(angle_head, (torch.zeros(1, T), torch.zeros(1, J)), os.path.join(tmp, "angle.onnx"), ["task", "mask"],
           ["angles"], meta)
     _onnx(ControlHead(actor), (torch.zeros(1, S), torch.zeros(1, T), torch.zeros(1, 2 * J)),
           os.path.join(tmp, "control.onnx"), ["state", "task", "design"], ["action"], meta)

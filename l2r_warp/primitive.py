@@ -150,12 +150,13 @@ class DesignTails(nn.Module):
 
 
 @torch.no_grad()
-def design_summary(design: DesignTails, o_t: torch.Tensor, names) -> dict:
-  """What the design tails would build, by joint name: each joint's lock probability (mean over
-  the rows of o_t [n, T]) and the deterministic configuration at o_t[0] (locked joints with their
-  angles in degrees, and the free ones). For logs: a premature "lock everything" shows here."""
-  p = torch.sigmoid(design.mask_actor(o_t)).mean(0)
-  mask, angles = design.deterministic(o_t[:1])
+def design_summary(alg: "MultiTailPPO", o_t: torch.Tensor, names) -> dict:
+  """What the primitive builds, by joint name: each joint's lock probability (mean over the rows
+  of o_t [n, T]; 0 or 1 for a fixed configuration) and the deterministic configuration at o_t[0]
+  (locked joints with their angles in degrees, and the free ones). For logs: a premature "lock
+  everything" shows here."""
+  mask, angles = alg.deterministic_configuration(o_t[:1])
+  p = mask[0] if alg.fixed_design is not None else torch.sigmoid(alg.design.mask_actor(o_t)).mean(0)
   return {
     "p_lock": {n: round(float(v), 6) for n, v in zip(names, p)},
     "locked_deg": {n: round(math.degrees(float(a)), 2) for n, a, m in zip(names, angles[0], mask[0]) if m > 0.5},
@@ -222,6 +223,27 @@ class MultiTailPPO(PPO):
     self._ret, self._disc = z(), torch.ones(num_envs, device=self.device)
     self.env_steps = 0
     self._initialised = False
+    self.fixed_design: tuple[torch.Tensor, torch.Tensor] | None = None
+
+  def set_fixed_design(self, mask: torch.Tensor, angles: torch.Tensor) -> None:
+    """Every episode gets this configuration (mask [J] bool, angles [J]) and the design tails are
+    neither sampled nor trained: the control tail of a given configuration, e.g. the domain
+    expert's (the paper's manually-designed baseline)."""
+    J = self.design.num_locks
+    mask = torch.as_tensor(mask, device=self.device).reshape(-1)
+    angles = torch.as_tensor(angles, device=self.device, dtype=torch.float32).reshape(-1)
+    if mask.numel() != J or angles.numel() != J:
+      raise ValueError(f"a fixed design needs {J} mask entries and {J} angles, got {mask.numel()} and {angles.numel()}")
+    angles = torch.maximum(torch.minimum(angles, self.design.hi), self.design.lo)
+    self.fixed_design = (mask.bool().float(), angles)
+
+  @torch.no_grad()
+  def deterministic_configuration(self, o_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mask [n, J] in {0, 1}, angles [n, J]) the primitive builds at o_t [n, T]."""
+    if self.fixed_design is not None:
+      m, a = self.fixed_design
+      return m.expand(o_t.shape[0], -1), a.expand(o_t.shape[0], -1)
+    return self.design.deterministic(o_t)
 
   # ------------------------------------------------------------------ schedule
   @property
@@ -259,8 +281,13 @@ class MultiTailPPO(PPO):
 
   @torch.no_grad()
   def _new_designs(self, obs: TensorDict, where: torch.Tensor):
-    """Sample designs for the worlds in `where`, apply them, patch obs['design']."""
-    new, _ = self.sample_design(obs["task"])
+    """Sample designs for the worlds in `where` (or take the fixed one), apply them, patch
+    obs['design']."""
+    if self.fixed_design is not None:
+      m, a = self.fixed_design
+      new = {"mask": m.expand(self.num_envs, -1), "u": self.design.unsquash(a).expand(self.num_envs, -1)}
+    else:
+      new, _ = self.sample_design(obs["task"])
     for k, v in new.items():
       self.pending[k].copy_(torch.where(where.view(-1, *([1] * (v.dim() - 1))), v, self.pending[k]))
     angles = self.design.squash(self.pending["u"])
@@ -342,6 +369,10 @@ class MultiTailPPO(PPO):
 
   def update(self):
     loss_dict = super().update()
+    if self.fixed_design is not None:
+      self.buffer.clear()
+      loss_dict["design/fixed"] = 1.0
+      return loss_dict
     loss_dict.update(self._design_update("mask"))
     if not self.angle_frozen:
       loss_dict.update(self._design_update("angle"))
@@ -374,6 +405,8 @@ class MultiTailPPO(PPO):
     out["mask_optimizer_state_dict"] = self.mask_optimizer.state_dict()
     out["angle_optimizer_state_dict"] = self.angle_optimizer.state_dict()
     out["env_steps"] = self.env_steps
+    out["fixed_design"] = None if self.fixed_design is None else {
+      "mask": self.fixed_design[0].bool().tolist(), "angles": self.fixed_design[1].tolist()}
     return out
 
   def load(self, loaded_dict, load_cfg, strict):
@@ -383,6 +416,10 @@ class MultiTailPPO(PPO):
       self.mask_optimizer.load_state_dict(loaded_dict["mask_optimizer_state_dict"])
       self.angle_optimizer.load_state_dict(loaded_dict["angle_optimizer_state_dict"])
     self.env_steps = int(loaded_dict.get("env_steps", 0))
+    fixed = loaded_dict.get("fixed_design")
+    self.fixed_design = None
+    if fixed is not None:
+      self.set_fixed_design(torch.tensor(fixed["mask"]), torch.tensor(fixed["angles"]))
     return it
 
   def broadcast_parameters(self):

@@ -176,7 +176,7 @@ class PrimitiveRunner(AtomicRunner):
 
     row = {"iteration": self.current_learning_iteration, "env_steps": self.alg.env_steps,
            "mean_S_last_episode": round(float(self.env.last_episode_S.mean()), 5),
-           **design_summary(self.alg.design, self.alg.pending["o_t"], self.env.sim.lockable)}
+           **design_summary(self.alg, self.alg.pending["o_t"], self.env.sim.lockable)}
     with open(os.path.join(os.path.dirname(path), "design.jsonl"), "a") as f:
       f.write(json.dumps(row) + "\n")
 

@@ -131,9 +131,15 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   design = DesignTails(obs["task"].shape[-1], joint_ranges(sim), hidden=d_cfg.get("hidden_dims", (512, 512, 512)),
                        activation=d_cfg.get("activation", "elu")).to(sim.torch_device)
   design.load_state_dict(ckpt["design_state_dict"])
-  # the configuration is the design tails' output at the primitive's sub-task start
-  with torch.no_grad():
-    mask, angles = design.deterministic(_subtask_start_obs(env, subtask))
+  # the configuration is the design tails' output at the primitive's sub-task start, or the
+  # fixed one it was trained with (train/primitive.py --configuration expert)
+  fixed = ckpt.get("fixed_design")
+  if fixed is not None:
+    mask = torch.tensor(fixed["mask"], device=sim.torch_device, dtype=torch.float32)[None]
+    angles = torch.tensor(fixed["angles"], device=sim.torch_device, dtype=torch.float32)[None]
+  else:
+    with torch.no_grad():
+      mask, angles = design.deterministic(_subtask_start_obs(env, subtask))
   return Primitive(actor, mask[0], angles[0], subtask, path)
 
 

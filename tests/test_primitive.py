@@ -230,9 +230,43 @@ def test_train_primitive_stops_at_its_time_budget(tmp_path):
   assert (out / "onnx" / "primitive.json").exists()
 
 
+def test_expert_configuration_trains_only_the_control_tail(tmp_path):
+  """--configuration expert: every episode runs the sub-task's domain-expert configuration; the
+  checkpoint, design.jsonl, the exported mask/angle heads and the scheduler's view of the
+  primitive all carry exactly that configuration."""
+  import onnxruntime as ort
+
+  from l2r_warp.env import make_env
+  from l2r_warp.scheduler import load_primitive
+
+  cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--subtask", "1",
+         "--num-envs", "4", "--max-iterations", "2", "--num-steps-per-env", "4", "--configuration", "expert",
+         "--device", "cpu", "--small", "--log-dir", str(tmp_path), "--run-name", "x"]
+  res = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  out = tmp_path / "car-leg-stairs" / "x" / "subtask_1"
+  env = make_env("car-leg-stairs", 2, device="cpu", subtask=1)
+  mask, angles = env.configuration_tensors(env.task.subtasks[1].expert)  # the walker
+  ckpt = torch.load(out / "model_1.pt", weights_only=False)
+  assert ckpt["fixed_design"]["mask"] == mask.tolist()
+  assert np.allclose(ckpt["fixed_design"]["angles"], angles.numpy(), atol=1e-6)
+  row = json.loads((out / "design.jsonl").read_text().splitlines()[-1])
+  names = env.sim.lockable
+  assert row["p_lock"] == {n: float(m) for n, m in zip(names, mask.tolist())}
+  assert row["free"] == [n for n, m in zip(names, mask.tolist()) if not m]
+  task_in = np.random.default_rng(0).normal(size=(3, 75)).astype(np.float32)
+  p = ort.InferenceSession(str(out / "onnx" / "mask.onnx")).run(None, {"task": task_in})[0]
+  a = ort.InferenceSession(str(out / "onnx" / "angle.onnx")).run(None, {"task": task_in, "mask": p})[0]
+  assert p.shape == (3, 20) and np.array_equal(p, np.tile(mask.float().numpy(), (3, 1)))
+  assert np.allclose(a, np.tile(angles.numpy(), (3, 1)), atol=1e-6)
+  prim = load_primitive(str(out / "model_1.pt"), env, 1)
+  assert torch.equal(prim.mask, mask.float()) and torch.allclose(prim.angles, angles, atol=1e-6)
+
+
 @pytest.mark.parametrize("args,msg", [
   (["--task", "nope"], "unknown task"),
   (["--max-seconds", "0"], "positive"),
+  (["--configuration", "random"], "invalid choice"),
   (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),
   (["--num-envs", "0"], "positive integer"),
   (["--max-iterations", "-3"], "positive integer"),

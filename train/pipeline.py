@@ -30,6 +30,8 @@ def main(argv=None) -> int:
   p.add_argument("--switch-penalty", type=float, default=None)
   p.add_argument("--no-eps-greedy", action="store_true")
   p.add_argument("--no-stage-opt", action="store_true")
+  p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
+                 help="expert: primitives in the domain experts' configurations (an ablation of the design tails)")
   p.add_argument("--small", action="store_true")
   p.add_argument("--compare", action="store_true", help="evaluate hierarchy, heuristic and each primitive at the end")
   p.add_argument("--eval-episodes", type=positive, default=64, help="with --compare: worlds (episodes) per seed")

@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="with --all-subtasks: train the K primitives in parallel, one process per GPU (round robin)")
   p.add_argument("--no-eps-greedy", action="store_true", help="ablation: no epsilon-greedy design exploration")
   p.add_argument("--no-stage-opt", action="store_true", help="ablation: train the angle tail from the start")
+  p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
+                 help="expert: every episode in the sub-task's domain-expert configuration, only the control "
+                      "tail trains (the paper's manually-designed baseline); default: the design tails learn it")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
@@ -51,8 +54,13 @@ def train_one(args, task, subtask: int, run_dir: str):
   out = os.path.join(run_dir, f"subtask_{subtask}")
   os.makedirs(out, exist_ok=True)
   runner = PrimitiveRunner(env, cfg, log_dir=out, device=env.sim.device)
+  if getattr(args, "configuration", "learned") == "expert":
+    runner.alg.set_fixed_design(*env.configuration_tensors(task.subtasks[subtask].expert))
   if args.resume:
     print(f"resuming from {runner.resume(out)}")
+    if (runner.alg.fixed_design is not None) != (getattr(args, "configuration", "learned") == "expert"):
+      raise SystemExit(f"--resume: the checkpoint in {out} was trained with --configuration "
+                       f"{'expert' if runner.alg.fixed_design is not None else 'learned'}, not {args.configuration}")
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, steps0 = time.time(), runner.alg.env_steps
   runner.learn(args.max_iterations)
@@ -61,7 +69,7 @@ def train_one(args, task, subtask: int, run_dir: str):
   if rank != 0:
     return out
   export_primitive(runner.alg, env, os.path.join(out, "onnx"), subtask=subtask)
-  design = design_summary(runner.alg.design, env.get_observations()["task"][:1], env.sim.lockable)
+  design = design_summary(runner.alg, env.get_observations()["task"][:1], env.sim.lockable)
   steps = runner.alg.env_steps - steps0  # this rank's worlds (all of them without torchrun)
   print(f"[primitive] {task.id} sub-task {subtask} ({task.subtasks[subtask].name}): {steps} env steps in {wall:.1f} s "
         f"({steps / wall:.0f} env-steps/s with learning); S of last episodes {env.last_episode_S.mean().item():.3f}; "

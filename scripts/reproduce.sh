@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# Reproduces the GPU figures of BENCHMARKS.md (the seven tasks' env against raw MJWarp) and the
+# RESULTS.md comparison (hierarchy vs heuristic vs each primitive) on one GPU, in a fixed
+# wall-clock budget: every primitive of every task trains at the same time (sharing the GPU)
+# for PRIM_SECONDS, then every task's scheduler for SCHED_SECONDS, then the comparisons.
+#
+#   bash scripts/reproduce.sh                   # defaults below; results in $OUT_DIR
+#   TASKS="car-leg-stairs" PRIM_SECONDS=900 bash scripts/reproduce.sh
+#
+# Settings (environment): TASKS (default "car-leg-stairs fly-walk-mount"), NUM_ENVS (4096),
+# PRIM_SECONDS (600), SCHED_SECONDS (300), MAX_ITERATIONS (100000: the budgets decide),
+# BENCH (1: run the task benchmarks first), EPISODES (64), SEEDS ("0 1 2"), EVAL_SECONDS (the
+# task's horizon), EXTRA (more flags
+# for every training, e.g. "--small --device cpu" for a CPU smoke run), OUT_DIR
+# (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
+# $OUT_DIR/runs/<task>/pipeline/compare.{json,md}.
+set -euo pipefail
+source "$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)/install.sh"
+TASKS=${TASKS:-"car-leg-stairs fly-walk-mount"}
+NUM_ENVS=${NUM_ENVS:-4096}
+PRIM_SECONDS=${PRIM_SECONDS:-600}
+SCHED_SECONDS=${SCHED_SECONDS:-300}
+MAX_ITERATIONS=${MAX_ITERATIONS:-100000}
+BENCH=${BENCH:-1}
+EPISODES=${EPISODES:-64}
+SEEDS=${SEEDS:-"0 1 2"}
+EVAL_SECONDS=${EVAL_SECONDS:-}
+EXTRA=${EXTRA:-}
+OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
+mkdir -p "$OUT_DIR/logs"
+echo "[reproduce] $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")'); results in $OUT_DIR"
+
+if [[ "$BENCH" == 1 ]]; then
+  for t in car-leg-stairs car-leg-narrow fly-walk-mount fly-walk-pit wheel-leg wheel-fly-mount wheel-fly-swim; do
+    python scripts/bench.py --task "$t" --num-envs "$NUM_ENVS" --env-steps $((NUM_ENVS * 244)) \
+      >> "$OUT_DIR/bench_tasks.jsonl" 2>> "$OUT_DIR/logs/bench.err" || echo "[reproduce] bench $t failed (see logs/bench.err)"
+  done
+fi
+
+common=(--num-envs "$NUM_ENVS" --log-dir "$OUT_DIR/runs" --run-name pipeline $EXTRA)
+pids=()
+for t in $TASKS; do
+  K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
+  for ((i = 0; i < K; i++)); do
+    python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$MAX_ITERATIONS" \
+      --max-seconds "$PRIM_SECONDS" --save-interval 100 "${common[@]}" > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
+    pids+=($!)
+  done
+done
+fail=0
+for p in "${pids[@]}"; do wait "$p" || fail=1; done
+[[ $fail == 0 ]] || { echo "[reproduce] a primitive training failed (see $OUT_DIR/logs)"; exit 1; }
+
+pids=()
+for t in $TASKS; do
+  python train/scheduler.py --task "$t" --primitives "$OUT_DIR/runs/$t/pipeline" --max-iterations "$MAX_ITERATIONS" \
+    --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &
+  pids+=($!)
+done
+for p in "${pids[@]}"; do wait "$p" || fail=1; done
+[[ $fail == 0 ]] || { echo "[reproduce] a scheduler training failed (see $OUT_DIR/logs)"; exit 1; }
+
+dev=()
+[[ "$EXTRA" == *"--device cpu"* ]] && dev=(--device cpu)
+[[ -n "$EVAL_SECONDS" ]] && dev+=(--seconds "$EVAL_SECONDS")
+for t in $TASKS; do
+  run="$OUT_DIR/runs/$t/pipeline"
+  # shellcheck disable=SC2086
+  python scripts/compare.py --task "$t" --policy "$run" --episodes "$EPISODES" --seeds $SEEDS "${dev[@]}" \
+    --json "$run/compare.json" --markdown "$run/compare.md" > "$OUT_DIR/logs/${t}_compare.log" 2>&1
+  cat "$run/compare.md"
+done
+echo "[reproduce] done: $OUT_DIR"

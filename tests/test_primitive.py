@@ -219,7 +219,7 @@ def test_train_primitive_stops_at_its_time_budget(tmp_path):
   of 50 and still writes its final checkpoint, design row and ONNX export."""
   cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "4",
          "--max-iterations", "50", "--max-seconds", "0.001", "--num-steps-per-env", "4", "--device", "cpu", "--small",
-         "--log-dir", str(tmp_path), "--run-name", "t"]
+         "--stage-opt-start-steps", "8", "--log-dir", str(tmp_path), "--run-name", "t"]
   res = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   out = tmp_path / "car-leg-stairs" / "t" / "subtask_0"
@@ -228,6 +228,8 @@ def test_train_primitive_stops_at_its_time_budget(tmp_path):
   assert "16 env steps" in res.stdout  # 4 worlds x 4 steps: one iteration
   assert json.loads((out / "design.jsonl").read_text().splitlines()[-1])["iteration"] == 0
   assert (out / "onnx" / "primitive.json").exists()
+  ckpt = torch.load(out / "model_0.pt", weights_only=False)
+  assert ckpt["infos"]["train_cfg"]["algorithm"]["stage_opt_start_steps"] == 8 and ckpt["env_steps"] == 16
 
 
 def test_expert_configuration_trains_only_the_control_tail(tmp_path):
@@ -267,6 +269,7 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
   (["--task", "nope"], "unknown task"),
   (["--max-seconds", "0"], "positive"),
   (["--configuration", "random"], "invalid choice"),
+  (["--stage-opt-start-steps", "0"], "positive integer"),
   (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),
   (["--num-envs", "0"], "positive integer"),
   (["--max-iterations", "-3"], "positive integer"),

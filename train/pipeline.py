@@ -30,6 +30,7 @@ def main(argv=None) -> int:
   p.add_argument("--switch-penalty", type=float, default=None)
   p.add_argument("--no-eps-greedy", action="store_true")
   p.add_argument("--no-stage-opt", action="store_true")
+  p.add_argument("--stage-opt-start-steps", type=positive, default=None, help="see train/primitive.py")
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: primitives in the domain experts' configurations (an ablation of the design tails)")
   p.add_argument("--small", action="store_true")

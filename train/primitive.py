@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from l2r_warp.cli import add_common
+  from l2r_warp.cli import add_common, positive
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="with --all-subtasks: train the K primitives in parallel, one process per GPU (round robin)")
   p.add_argument("--no-eps-greedy", action="store_true", help="ablation: no epsilon-greedy design exploration")
   p.add_argument("--no-stage-opt", action="store_true", help="ablation: train the angle tail from the start")
+  p.add_argument("--stage-opt-start-steps", type=positive, default=None,
+                 help="env steps (all worlds) before the angle tail trains (default: the task's, Tab. 6: 30 M or "
+                      "40 M; a run shorter than that never trains its angles)")
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: every episode in the sub-task's domain-expert configuration, only the control "
                       "tail trains (the paper's manually-designed baseline); default: the design tails learn it")
@@ -51,6 +54,8 @@ def train_one(args, task, subtask: int, run_dir: str):
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval, **hidden)
+  if getattr(args, "stage_opt_start_steps", None):
+    cfg["algorithm"]["stage_opt_start_steps"] = args.stage_opt_start_steps
   out = os.path.join(run_dir, f"subtask_{subtask}")
   os.makedirs(out, exist_ok=True)
   runner = PrimitiveRunner(env, cfg, log_dir=out, device=env.sim.device)

@@ -6,7 +6,7 @@ and each single primitive, over the task's full horizon from the map's start.
       --episodes 64 --seeds 0 1 2 --json compare.json --markdown compare.md
 
 Writes all evaluations as one JSON ({"runs": {name: evaluate.py's JSON}, "best_primitive",
-"hierarchy_beats"}) and a markdown table (median S over seeds, its std across seeds, mean
+"hierarchy_beats" (by the median over seeds), "hierarchy_beats_every_seed" (higher at each seed)}) and a markdown table (median S over seeds, its std across seeds, mean
 switches per episode), printed and, with --markdown, written to a file. Without a scheduler
 checkpoint the hierarchy row is left out.
 """
@@ -27,8 +27,10 @@ def table(task_id: str, runs: dict, summary: dict) -> str:
     lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {r['mean_switches']:.2f} |")
   if summary.get("hierarchy_beats") is not None:
     lines.append("")
-    lines.append(f"Best single primitive: {summary['best_primitive']}. Hierarchy beats it: "
-                 f"{summary['hierarchy_beats']['best_primitive']}; beats the heuristic: {summary['hierarchy_beats']['heuristic']}.")
+    b, e = summary["hierarchy_beats"], summary["hierarchy_beats_every_seed"]
+    lines.append(f"Best single primitive: {summary['best_primitive']}. Hierarchy beats it: {b['best_primitive']} "
+                 f"(at every seed: {e['best_primitive']}); beats the heuristic: {b['heuristic']} (at every seed: "
+                 f"{e['heuristic']}).")
   return "\n".join(lines) + "\n"
 
 
@@ -66,6 +68,11 @@ def main(argv=None) -> int:
   if "hierarchy" in runs:
     h = runs["hierarchy"]["median_S"]
     summary["hierarchy_beats"] = {"best_primitive": h > prims[best]["median_S"], "heuristic": h > runs["heuristic"]["median_S"]}
+    # the stricter reading: higher at every seed (same seed = same start states for both policies)
+    hs = runs["hierarchy"]["seeds"]
+    summary["hierarchy_beats_every_seed"] = {
+      name: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)
+      for name, other in (("best_primitive", best), ("heuristic", "heuristic"))}
   write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary}, args.json)
   md = table(task.id, runs, summary)
   if args.markdown:

@@ -165,6 +165,8 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   prim = {k: c["runs"][k]["median_S"] for k in names[2:]}
   assert c["best_primitive"] == max(prim, key=prim.get)
   assert c["hierarchy_beats"]["best_primitive"] == (c["runs"]["hierarchy"]["median_S"] > max(prim.values()))
+  h0, b0 = c["runs"]["hierarchy"]["seeds"]["0"]["median_S"], c["runs"][c["best_primitive"]]["seeds"]["0"]["median_S"]
+  assert c["hierarchy_beats_every_seed"]["best_primitive"] == (h0 > b0)  # one seed here
   md = (rd / "compare.md").read_text()
   assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md
   # export everything from the run's checkpoints; the hierarchy then runs from ONNX alone

@@ -167,10 +167,11 @@ class ReconfigEnv(VecEnv):
     mask[ids] = True
     self._reset_mask(mask)
 
-  def _reset_mask(self, mask: torch.Tensor):
-    """Reset the masked worlds; no host synchronisation (used inside step())."""
+  def _reset_mask(self, mask: torch.Tensor, forward: bool = True):
+    """Reset the masked worlds; no host synchronisation (used inside step(), without the MJWarp
+    forward: observations read qpos/qvel only, and the next step recomputes the rest)."""
     sub, qpos, qvel = self._start_states(self.num_envs)
-    self.sim.reset(qpos=qpos, qvel=qvel, validate=False, mask=mask)
+    self.sim.reset(qpos=qpos, qvel=qvel, validate=False, mask=mask, forward=forward)
     m = mask
     self.subtask_buf.copy_(torch.where(m, sub, self.subtask_buf))
     self.start_x.copy_(torch.where(m, qpos[:, 0], self.start_x))
@@ -288,7 +289,7 @@ class ReconfigEnv(VecEnv):
     }
     self._last_x.copy_(x)
     self._last_z.copy_(z)
-    self._reset_mask(dones)
+    self._reset_mask(dones, forward=False)
     return self.get_observations(), rew, dones.long(), extras
 
 

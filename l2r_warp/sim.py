@@ -466,11 +466,15 @@ class Simulator:
       raise ValueError(f"env_ids must lie in [0, {self.num_envs}), got min {int(ids.min())} max {int(ids.max())}")
 
   def reset(self, env_ids=None, qpos: torch.Tensor | None = None, qvel: torch.Tensor | None = None,
-            validate: bool = True, mask: torch.Tensor | None = None):
+            validate: bool = True, mask: torch.Tensor | None = None, forward: bool = True):
     """Reset worlds to the model's initial state, or to qpos/qvel: [len(env_ids), nq/nv] rows
     for `env_ids`, or, with a bool `mask` [N] instead of ids, full [N, nq/nv] tensors of which
     the masked rows are used (no host synchronisation: for resets inside a training step).
-    Configurations are re-applied, transitions cancelled, kinematics recomputed."""
+    Configurations are re-applied, transitions cancelled, and, with `forward`, every derived
+    quantity (kinematics, contacts) recomputed. forward=False leaves those of the reset worlds
+    stale until the next step(), which recomputes them from qpos/qvel before integrating
+    (derived quantities after a step are those of its last sub-step's start anyway); it saves a
+    full MJWarp forward of all worlds, e.g. for the masked resets inside every control step."""
     if mask is not None:
       if env_ids is not None:
         raise ValueError("give env_ids or mask, not both")
@@ -517,7 +521,8 @@ class Simulator:
         self._cfg_mask_t.copy_(self._lock_mask_t)
         self._cfg_angle_t.copy_(self._lock_angle_t)
         launch_apply_lock(self, self._world_sel, self._cfg_mask, self._cfg_angle)
-      self.forward()
+      if forward:
+        self.forward()
 
   def _stage_configuration(self, mask, angles, env_ids, validate: bool, env_mask=None):
     J = self.num_locks

@@ -227,3 +227,33 @@ def test_wheel_leg_five_bar_loops_hold_the_locked_height():
   h = q[2].item() - env.ground(q[None, 0]).item()
   assert expect - 0.002 < h < expect + 0.0005, (h, expect)
   assert 1 - 2 * (q[4] ** 2 + q[5] ** 2).item() > math.cos(math.radians(3))
+
+
+def test_in_step_resets_skip_the_forward_without_changing_trajectories():
+  """ReconfigEnv.step resets finished worlds without an MJWarp forward (the next step recomputes
+  kinematics from qpos/qvel): with the same seed and actions, the trajectories equal those with
+  the forward, through a time-out reset of world 0 and a crash reset of world 1."""
+  import dataclasses
+
+  task = get_task("car-leg-narrow")
+  envs = [make_env(task, 2, device="cpu", seed=3) for _ in range(2)]
+  with_forward = envs[1]
+  plain = with_forward._reset_mask
+  with_forward._reset_mask = lambda mask, forward=True: plain(mask, forward=True)
+  gen = torch.Generator().manual_seed(0)
+  for e in envs:
+    e.episode_length_buf[0] = e.max_episode_length - 3
+  resets = 0
+  for k in range(8):
+    a = torch.rand(2, envs[0].num_actions, generator=gen) * 2 - 1
+    if k == 4:  # world 1 crashes: its height bound is raised above it for one step
+      for e in envs:
+        e.task = dataclasses.replace(task, termination=dataclasses.replace(task.termination, min_height=5.0))
+    out = [e.step(a) for e in envs]
+    for e in envs:
+      e.task = task
+    assert torch.equal(out[0][2], out[1][2])
+    resets += int(out[0][2].sum())
+    assert torch.equal(envs[0].sim.qpos, envs[1].sim.qpos) and torch.equal(envs[0].sim.qvel, envs[1].sim.qvel)
+    assert torch.equal(out[0][1], out[1][1])
+  assert resets >= 3  # world 0's time-out, both worlds at the crash step

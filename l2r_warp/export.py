@@ -37,19 +37,16 @@ class AngleHead(nn.Module):
 
 
 class FixedHead(nn.Module):
-  """A constant row per input row (a fixed configuration's mask or angles), batch kept dynamic."""
+  """A constant row per input row (a fixed configuration's mask or angles), batch kept dynamic;
+  the inputs enter as zeros so that the exported graph keeps them."""
 
   def __init__(self, value: torch.Tensor):
     super().__init__()
     self.register_buffer("value", value.detach().float().clone())
 
   def forward(self, task, mask=None):
-    return self.value.expand(task.shape[0], -1) + 0.0 * task[:, :1]
-
-
-class _FixedAngleHead(FixedHead):
-  def forward(self, task, mask):
-    return self.value.expand(task.shape[0], -1) + 0.0 * (task[:, :1] + mask[:, :1])
+    zero = 0.0 * task[:, :1] if mask is None else 0.0 * (task[:, :1] + mask[:, :1])
+    return self.value.expand(task.shape[0], -1) + zero
 
 
 class ControlHead(nn.Module):
@@ -130,7 +127,7 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
   with _atomic_dir(out_dir, meta, "primitive.json") as tmp:
     T, J, S = obs["task"].shape[-1], sim.num_locks, obs["state"].shape[-1]
     mask_head = FixedHead(fixed[0]) if fixed is not None else MaskHead(design)
-    angle_head = _FixedAngleHead(fixed[1]) if fixed is not None else AngleHead(design)
+    angle_head = FixedHead(fixed[1]) if fixed is not None else AngleHead(design)
     _onnx(mask_head, (torch.zeros(1, T),), os.path.join(tmp, "mask.onnx"), ["task"], ["mask_prob"], meta)
     _onnx(angle_head, (torch.zeros(1, T), torch.zeros(1, J)), os.path.join(tmp, "angle.onnx"), ["task", "mask"],
           ["angles"], meta)

@@ -88,7 +88,6 @@ class AtomicRunner(OnPolicyRunner):
   NCCL set-up (one GPU per rank, device cuda:LOCAL_RANK)."""
 
   time_budget_s: float | None = None
-  stopped_early: bool = False
 
   def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
     if not self.time_budget_s:
@@ -109,7 +108,6 @@ class AtomicRunner(OnPolicyRunner):
     try:
       super().learn(num_learning_iterations, init_at_random_ep_len)
     except TimeBudgetReached:
-      self.stopped_early = True
       if self.logger.writer is not None:
         self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))
         self.logger.stop_logging_writer()

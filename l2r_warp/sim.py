@@ -192,7 +192,8 @@ class Simulator:
     if unknown:
       raise ValueError(f"touch_geoms {unknown} are not geoms of the model")
     self.touch_geoms = list(touch_geoms or ())
-    touch_flag = np.array([int(n in set(self.touch_geoms)) for n in geom_names] or [0], np.int32)
+    touch = set(self.touch_geoms)
+    touch_flag = np.array([int(n in touch) for n in geom_names] or [0], np.int32)
 
     with wp.ScopedDevice(self.wp_device):
       self.m = mjw.put_model(mjm, batch_sizes={"eq_data": self.num_envs})

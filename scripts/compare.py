@@ -6,8 +6,9 @@ and each single primitive, over the task's full horizon from the map's start.
       --episodes 64 --seeds 0 1 2 --json compare.json --markdown compare.md
 
 Writes all evaluations as one JSON ({"runs": {name: evaluate.py's JSON}, "best_primitive",
-"hierarchy_beats" (by the median over seeds), "hierarchy_beats_every_seed" (higher at each seed)}) and a markdown table (median S over seeds, its std across seeds, mean
-switches per episode), printed and, with --markdown, written to a file. Without a scheduler
+"hierarchy_beats" (by the median over seeds), "hierarchy_beats_every_seed" (higher at each
+seed)}) and a markdown table (median S over seeds, its std across seeds, mean switches per
+episode), printed and, with --markdown, written to a file. Without a scheduler
 checkpoint the hierarchy row is left out.
 """
 

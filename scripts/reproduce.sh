@@ -9,9 +9,9 @@
 #
 # Settings (environment): TASKS (default "car-leg-stairs fly-walk-mount"), NUM_ENVS (4096),
 # PRIM_SECONDS (600), SCHED_SECONDS (300), MAX_ITERATIONS (100000: the budgets decide),
-# BENCH (1: run the task benchmarks first), EPISODES (64), SEEDS ("0 1 2"), EVAL_SECONDS (the
-# task's horizon), EXTRA (more flags
-# for every training, e.g. "--small --device cpu" for a CPU smoke run), OUT_DIR
+# BENCH (1: benchmark every registered task first), EPISODES (64), SEEDS ("0 1 2"), EVAL_SECONDS
+# (the task's horizon), EXTRA (more flags for every training, e.g. "--small --device cpu" for a
+# CPU smoke run), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}.
 set -euo pipefail
@@ -31,7 +31,7 @@ mkdir -p "$OUT_DIR/logs"
 echo "[reproduce] $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")'); results in $OUT_DIR"
 
 if [[ "$BENCH" == 1 ]]; then
-  for t in car-leg-stairs car-leg-narrow fly-walk-mount fly-walk-pit wheel-leg wheel-fly-mount wheel-fly-swim; do
+  for t in $(python -c "from tasks import list_tasks; print(' '.join(list_tasks()))"); do
     python scripts/bench.py --task "$t" --num-envs "$NUM_ENVS" --env-steps $((NUM_ENVS * 244)) \
       >> "$OUT_DIR/bench_tasks.jsonl" 2>> "$OUT_DIR/logs/bench.err" || echo "[reproduce] bench $t failed (see logs/bench.err)"
   done

@@ -59,11 +59,12 @@ def train_one(args, task, subtask: int, run_dir: str):
   out = os.path.join(run_dir, f"subtask_{subtask}")
   os.makedirs(out, exist_ok=True)
   runner = PrimitiveRunner(env, cfg, log_dir=out, device=env.sim.device)
-  if getattr(args, "configuration", "learned") == "expert":
+  expert = getattr(args, "configuration", "learned") == "expert"
+  if expert:
     runner.alg.set_fixed_design(*env.configuration_tensors(task.subtasks[subtask].expert))
   if args.resume:
     print(f"resuming from {runner.resume(out)}")
-    if (runner.alg.fixed_design is not None) != (getattr(args, "configuration", "learned") == "expert"):
+    if (runner.alg.fixed_design is not None) != expert:
       raise SystemExit(f"--resume: the checkpoint in {out} was trained with --configuration "
                        f"{'expert' if runner.alg.fixed_design is not None else 'learned'}, not {args.configuration}")
   runner.time_budget_s = getattr(args, "max_seconds", None)

@@ -149,11 +149,12 @@ def bench_task(args, device: str, card: str):
     finite = bool(torch.isfinite(sim.qpos).all())
     # the env's own Simulator.step alone (locks, fluid, touch flags; no observation, reward or
     # reset): splits the env's cost over raw into our kernels and the env's torch work
+    sim_steps = min(steps, 50)  # a throughput figure: the 1 M-step robustness run is the env's above
     t0 = time.perf_counter()
-    for _ in range(steps):
+    for _ in range(sim_steps):
       sim.step(torch.rand(n, env.num_actions, generator=gen, device=sim.torch_device) * 2 - 1)
     _sync(device)
-    sim_rate = n * steps * sim.decimation / (time.perf_counter() - t0)
+    sim_rate = n * sim_steps * sim.decimation / (time.perf_counter() - t0)
     print(json.dumps({
       "figure": "task_env_step", "task": task.id, "num_envs": n, "env_steps": n * steps,
       "env_steps_per_s": round(n * steps / dt), "physics_steps_per_s": round(rate),

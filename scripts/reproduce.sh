@@ -11,11 +11,15 @@
 # PRIM_SECONDS (600), SCHED_SECONDS (300), MAX_ITERATIONS (100000: the budgets decide),
 # BENCH (1: benchmark every registered task first), EPISODES (64), SEEDS ("0 1 2"), EVAL_SECONDS
 # (the task's horizon), EXTRA (more flags for every training, e.g. "--small --device cpu" for a
-# CPU smoke run), OUT_DIR
+# CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--stage-opt-start-steps 2000000"), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}.
 set -euo pipefail
-source "$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)/install.sh"
+cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+# an environment that already has the stack (e.g. a GPU machine without network, PYTHONPATH set) is used as is
+if ! python -c "import torch, warp, mujoco_warp, rsl_rl, l2r_warp" 2>/dev/null; then
+  source scripts/install.sh
+fi
 TASKS=${TASKS:-"car-leg-stairs fly-walk-mount"}
 NUM_ENVS=${NUM_ENVS:-4096}
 PRIM_SECONDS=${PRIM_SECONDS:-600}
@@ -26,6 +30,7 @@ EPISODES=${EPISODES:-64}
 SEEDS=${SEEDS:-"0 1 2"}
 EVAL_SECONDS=${EVAL_SECONDS:-}
 EXTRA=${EXTRA:-}
+PRIM_EXTRA=${PRIM_EXTRA:-}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 mkdir -p "$OUT_DIR/logs"
 echo "[reproduce] $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")'); results in $OUT_DIR"
@@ -43,7 +48,7 @@ for t in $TASKS; do
   K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
   for ((i = 0; i < K; i++)); do
     python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$MAX_ITERATIONS" \
-      --max-seconds "$PRIM_SECONDS" --save-interval 100 "${common[@]}" > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
+      --max-seconds "$PRIM_SECONDS" --save-interval 100 "${common[@]}" $PRIM_EXTRA > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
     pids+=($!)
   done
 done

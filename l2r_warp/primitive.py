@@ -136,6 +136,13 @@ class DesignTails(nn.Module):
   def angle_entropy(dist, mask):
     return (dist.entropy() * mask).sum(-1)
 
+  @staticmethod
+  def uniform_angle_log_density(u, mask):
+    """log-density in u of an angle drawn uniformly over its range (the epsilon-greedy draw),
+    summed over locked joints: angle = lo + (hi - lo)(tanh u + 1)/2 gives p(u) = (1 - tanh^2 u)/2."""
+    a = u.abs()
+    return ((math.log(2.0) - 2.0 * a - 2.0 * nn.functional.softplus(-2.0 * a)) * mask).sum(-1)
+
   def squash(self, u):
     return self.lo + (self.hi - self.lo) * (torch.tanh(u) + 1.0) * 0.5
 
@@ -273,9 +280,20 @@ class MultiTailPPO(PPO):
     u = adist.sample()
     uni = d.lo + (d.hi - d.lo) * torch.rand_like(u)
     u = torch.where(greedy[:, None], d.unsquash(uni), u)
+    logp_mask, logp_angle = d.mask_log_prob(mdist, mask), d.angle_log_prob(adist, u, mask)
+    if eps > 0:
+      # the behaviour policy is the mixture (1 - eps) pi + eps uniform: its log-probability is what
+      # the PPO ratio divides by. With pi's own, a uniform draw the policy finds near impossible has
+      # log pi ~ -logit, and every such row with a negative advantage keeps pushing the logit up at
+      # full gradient: a mask that concentrates then grows its logits without bound (to NaN).
+      # Angles given the mask: the draw was the policy's with weight w = (1 - eps) pi(m) / mu(m).
+      J = mask.shape[-1]
+      pol = logp_mask + math.log1p(-eps)
+      uni = torch.full_like(logp_mask, math.log(eps) - J * math.log(2.0))
+      logp_mask = torch.logaddexp(pol, uni)
+      logp_angle = torch.logaddexp(pol - logp_mask + logp_angle, uni - logp_mask + d.uniform_angle_log_density(u, mask))
     return {
-      "o_t": o_t, "mask": mask, "u": u,
-      "logp_mask": d.mask_log_prob(mdist, mask), "logp_angle": d.angle_log_prob(adist, u, mask),
+      "o_t": o_t, "mask": mask, "u": u, "logp_mask": logp_mask, "logp_angle": logp_angle,
       "v_mask": d.mask_value(o_t), "v_angle": d.angle_value(o_t, mask),
     }, greedy
 
@@ -348,7 +366,7 @@ class MultiTailPPO(PPO):
           dist = d.angle_dist(o_t[idx], mask[idx])
           logp, ent = d.angle_log_prob(dist, u[idx], mask[idx]), d.angle_entropy(dist, mask[idx])
           v = d.angle_value(o_t[idx], mask[idx])
-        ratio = torch.exp(logp - old_logp[idx])
+        ratio = torch.exp((logp - old_logp[idx]).clamp(-20.0, 20.0))  # no inf * 0 once far off-policy
         a = adv[idx]
         surr = torch.max(-a * ratio, -a * ratio.clamp(1 - self.clip_param, 1 + self.clip_param)).mean()
         vloss = (v - ret[idx]).pow(2).mean()

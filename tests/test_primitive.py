@@ -133,6 +133,64 @@ def test_angle_tail_frozen_until_stage_opt_start():
   assert not alg.angle_frozen
 
 
+def test_stored_design_log_probs_are_the_epsilon_greedy_behaviour_policy():
+  """The PPO ratio of the design tails divides by the probability the design was actually drawn
+  with: the mixture (1 - eps) pi + eps uniform. Importance weights 1 / mu of the draws must then
+  integrate to the counting measure over masks (each of the 2^J patterns: E[1{m = k} / mu(m)] = 1)
+  and, for the angles given a mask, E[g(u) / mu(u | m)] = int g = 1 for a probability density g."""
+  d = _tails()
+  with torch.no_grad():  # a policy far from uniform, so that pi alone would be visibly wrong
+    d.mask_actor[-1].bias.copy_(torch.tensor([3.0, -2.0, 0.5]))
+    d.angle_actor[-1].bias.copy_(torch.tensor([1.5, -1.0, 0.0]))
+  alg = _FakeAlg(d, 1)
+  n, eps = 200_000, 0.3
+  torch.manual_seed(1)
+  new, _ = alg.sample_design(torch.zeros(n, 5), eps=eps)
+  m = new["mask"]
+  w = torch.exp(-new["logp_mask"].double())
+  code = (m * torch.tensor([1.0, 2.0, 4.0])).sum(-1).long()
+  for k in range(8):
+    x = w * (code == k)
+    assert abs(x.mean().item() - 1.0) < 5 * x.std().item() / math.sqrt(n), k
+  # angles of the rows that lock joint 0 only: g = N(0, 1) in u
+  rows = code == 1
+  u = new["u"][rows, 0].double()
+  x = torch.exp(-0.5 * u**2) / math.sqrt(2 * math.pi) * torch.exp(-new["logp_angle"][rows].double())
+  assert abs(x.mean().item() - 1.0) < 5 * x.std().item() / math.sqrt(rows.sum().item())
+  # without exploration the stored log-probabilities are the policy's own
+  new, _ = alg.sample_design(torch.zeros(64, 5), eps=0.0)
+  assert torch.allclose(new["logp_mask"], d.mask_log_prob(d.mask_dist(torch.zeros(64, 5)), new["mask"]))
+
+
+def test_design_update_learns_a_real_signal_and_its_logits_stay_bounded():
+  """Return = 30 x (joint 0 locked) + noise (std 57, the spread of an untrained controller's
+  returns): the mask tail must learn to lock joint 0, and stay finite and bounded while the
+  epsilon-greedy draws keep disagreeing with it. (Dividing by pi instead of the behaviour mixture
+  let those draws push the logits up without bound, to NaN within ~50 updates.)"""
+  torch.manual_seed(0)
+  J, T, n = 6, 5, 200
+  d = DesignTails(T, torch.tensor([[-0.8, 0.8]] * J), hidden=(64, 64))
+  alg = _FakeAlg(d, n, start=10**9)
+  alg.clip_param, alg.value_loss_coef, alg.max_grad_norm, alg.is_multi_gpu = 0.2, 1.0, 1.0, False
+  alg.design_epochs, alg.design_mini_batches, alg.design_entropy_coef = 5, 4, 0.01
+  alg.mask_optimizer = torch.optim.Adam(list(d.mask_actor.parameters()) + list(d.mask_critic.parameters()), lr=3e-3)
+  alg.buffer = DesignBuffer(n, T, J, "cpu")
+  o = torch.randn(1, T).expand(n, T).clone()
+  peak = 0.0
+  for _ in range(80):
+    new, _ = alg.sample_design(o, eps=0.05)
+    ret = 30.0 * new["mask"][:, 0] + 57.0 * torch.randn(n)
+    alg.buffer.add(torch.ones(n, dtype=torch.bool), ret=ret, **new)
+    alg._design_update("mask")
+    alg.buffer.clear()
+    with torch.no_grad():
+      logits = d.mask_actor(o[:1])[0]
+    assert torch.isfinite(logits).all()
+    peak = max(peak, logits.abs().max().item())
+  assert torch.sigmoid(logits[0]).item() > 0.9
+  assert peak < 15.0, peak
+
+
 def test_design_target_is_the_episode_return():
   """A synthetic episode: rewards r_t over T steps, then done. The finished design transition
   carries R = sum_t gamma^t r_t (the design critics' target); an unfinished one is not used."""

@@ -11,9 +11,11 @@
 # PRIM_SECONDS (600), SCHED_SECONDS (300), MAX_ITERATIONS (100000: the budgets decide),
 # BENCH (1: benchmark every registered task first), EPISODES (64), SEEDS ("0 1 2"), EVAL_SECONDS
 # (the task's horizon), EXTRA (more flags for every training, e.g. "--small --device cpu" for a
-# CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--stage-opt-start-steps 2000000"), OUT_DIR
+# CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--stage-opt-start-steps 2000000"),
+# BENCH_TASKS (default: every registered task), BUDGET_SECONDS (a whole-run budget: PRIM_SECONDS
+# becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
-# $OUT_DIR/runs/<task>/pipeline/compare.{json,md}.
+# $OUT_DIR/runs/<task>/pipeline/compare.{json,md}; $OUT_DIR/DONE once finished.
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # an environment that already has the stack (e.g. a GPU machine without network, PYTHONPATH set) is used as is
@@ -31,17 +33,31 @@ SEEDS=${SEEDS:-"0 1 2"}
 EVAL_SECONDS=${EVAL_SECONDS:-}
 EXTRA=${EXTRA:-}
 PRIM_EXTRA=${PRIM_EXTRA:-}
+BENCH_TASKS=${BENCH_TASKS:-}
+BUDGET_SECONDS=${BUDGET_SECONDS:-}
+EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
+T0=$(date +%s)
 mkdir -p "$OUT_DIR/logs"
 echo "[reproduce] $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")'); results in $OUT_DIR"
 
 if [[ "$BENCH" == 1 ]]; then
-  for t in $(python -c "from tasks import list_tasks; print(' '.join(list_tasks()))"); do
+  [[ -n "$BENCH_TASKS" ]] || BENCH_TASKS=$(python -c "from tasks import list_tasks; print(' '.join(list_tasks()))")
+  for t in $BENCH_TASKS; do
     python scripts/bench.py --task "$t" --num-envs "$NUM_ENVS" --env-steps $((NUM_ENVS * 244)) \
       >> "$OUT_DIR/bench_tasks.jsonl" 2>> "$OUT_DIR/logs/bench.err" || echo "[reproduce] bench $t failed (see logs/bench.err)"
   done
 fi
 
+if [[ -n "$BUDGET_SECONDS" ]]; then  # a fixed lease: the primitives get what the benches left
+  PRIM_SECONDS=$((BUDGET_SECONDS - ($(date +%s) - T0) - SCHED_SECONDS - EVAL_RESERVE))
+  if ((PRIM_SECONDS < 60)); then
+    echo "[reproduce] BUDGET_SECONDS=$BUDGET_SECONDS leaves $PRIM_SECONDS s for the primitives (< 60): stopping after the benches"
+    touch "$OUT_DIR/DONE"
+    exit 0
+  fi
+  echo "[reproduce] primitives get $PRIM_SECONDS s of BUDGET_SECONDS=$BUDGET_SECONDS"
+fi
 common=(--num-envs "$NUM_ENVS" --log-dir "$OUT_DIR/runs" --run-name pipeline $EXTRA)
 pids=()
 for t in $TASKS; do
@@ -75,4 +91,5 @@ for t in $TASKS; do
     --json "$run/compare.json" --markdown "$run/compare.md" > "$OUT_DIR/logs/${t}_compare.log" 2>&1
   cat "$run/compare.md"
 done
+touch "$OUT_DIR/DONE"  # for pollers of a background run
 echo "[reproduce] done: $OUT_DIR"

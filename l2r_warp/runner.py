@@ -8,6 +8,8 @@ import glob
 import json
 import os
 import re
+import shlex
+import sys
 import time
 
 import torch
@@ -75,6 +77,31 @@ def latest_checkpoint(run_dir: str) -> str | None:
   return max(found)[1] if found else None
 
 
+def _card(device) -> str:
+  if str(device).startswith("cuda") and torch.cuda.is_available():
+    return torch.cuda.get_device_name(torch.device(device))
+  return f"cpu ({os.cpu_count()} cores)"
+
+
+def _versions() -> dict:
+  from importlib import metadata
+
+  out = {}
+  for dist in ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib"):
+    try:
+      out[dist] = metadata.version(dist)
+    except metadata.PackageNotFoundError:
+      out[dist] = None
+  return out
+
+
+def write_json_atomic(obj, path: str) -> None:
+  tmp = f"{path}.tmp-{os.getpid()}"
+  with open(tmp, "w") as f:
+    json.dump(obj, f, indent=1)
+  os.replace(tmp, path)
+
+
 class TimeBudgetReached(Exception):
   """Raised inside rsl-rl's loop when `AtomicRunner.time_budget_s` has passed."""
 
@@ -88,11 +115,14 @@ class AtomicRunner(OnPolicyRunner):
   NCCL set-up (one GPU per rank, device cuda:LOCAL_RANK)."""
 
   time_budget_s: float | None = None
+  _learn_t0: float | None = None
+  _prior_wall_clock_s: float = 0.0
 
   def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    self._learn_t0 = time.monotonic()
     if not self.time_budget_s:
       return super().learn(num_learning_iterations, init_at_random_ep_len)
-    t0, log = time.monotonic(), self.logger.log
+    t0, log = self._learn_t0, self.logger.log
 
     def log_then_check(*args, **kwargs):
       log(*args, **kwargs)
@@ -148,6 +178,21 @@ class AtomicRunner(OnPolicyRunner):
     torch.save(saved, tmp)
     os.replace(tmp, path)
     self.logger.save_model(path, self.current_learning_iteration)
+    write_json_atomic(self.run_info(), os.path.join(os.path.dirname(path), "run.json"))
+
+  def run_info(self) -> dict:
+    """What a results table needs of this training, rewritten at every checkpoint (so a run cut
+    off keeps the figures of its last one): the command, the card, versions, iterations, env
+    steps and the wall-clock of learn() (summed over --resume continuations)."""
+    this = time.monotonic() - self._learn_t0 if self._learn_t0 is not None else 0.0
+    iters = self.current_learning_iteration + 1
+    return {
+      "command": shlex.join(["python", *sys.argv]), "device": _card(self.device), "versions": _versions(),
+      "num_envs": self.env.num_envs * self.gpu_world_size, "gpus": self.gpu_world_size, "iterations": iters,
+      "env_steps": iters * self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size,
+      "wall_clock_s": round(self._prior_wall_clock_s + this, 1),
+      "time_budget_s": self.time_budget_s,
+    }
 
   def resume(self, run_dir: str) -> str:
     path = latest_checkpoint(run_dir)
@@ -155,6 +200,10 @@ class AtomicRunner(OnPolicyRunner):
       raise FileNotFoundError(f"--resume: no model_*.pt checkpoint in {run_dir}")
     self.load(path)
     self.current_learning_iteration += 1
+    info = os.path.join(run_dir, "run.json")
+    if os.path.exists(info):
+      with open(info) as f:
+        self._prior_wall_clock_s = float(json.load(f).get("wall_clock_s", 0.0))
     return path
 
 

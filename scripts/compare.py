@@ -7,7 +7,8 @@ and each single primitive, over the task's full horizon from the map's start.
 
 Writes all evaluations as one JSON ({"runs": {name: evaluate.py's JSON}, "best_primitive",
 "hierarchy_beats" (by the median over seeds), "hierarchy_beats_every_seed" (higher at each
-seed)}) and a markdown table (median S over seeds, its std across seeds, mean switches per
+seed), "training": each component's run.json (command, card, iterations, env steps,
+wall-clock)}) and a markdown table (median S over seeds, its std across seeds, mean switches per
 episode), printed and, with --markdown, written to a file. Without a scheduler
 checkpoint the hierarchy row is left out.
 """
@@ -20,6 +21,33 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def training_info(policy_dir: str, subtasks) -> dict:
+  """run.json of each trained component (the runner writes it at every checkpoint): command,
+  card, iterations, env steps, wall-clock."""
+  import json
+
+  out = {}
+  for name, sub in [*((f"primitive {i}", f"subtask_{i}") for i in subtasks), ("scheduler", "scheduler")]:
+    path = os.path.join(policy_dir, sub, "run.json")
+    if os.path.exists(path):
+      with open(path) as f:
+        out[name] = json.load(f)
+  return out
+
+
+def training_table(training: dict) -> str:
+  if not training:
+    return ""
+  lines = ["", "| trained | card | worlds | iterations | env steps | wall-clock (s) |", "|---|---|---:|---:|---:|---:|"]
+  for name, r in training.items():
+    lines.append(f"| {name} | {r['device']} | {r['num_envs']} | {r['iterations']} | {r['env_steps']:,} | {r['wall_clock_s']:.0f} |")
+  by_command: dict[str, list] = {}
+  for name, r in training.items():
+    by_command.setdefault(r["command"], []).append(name)
+  lines += ["", "Commands:", ""] + [f"- {', '.join(names)}: `{cmd}`" for cmd, names in by_command.items()]
+  return "\n".join(lines) + "\n"
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
@@ -74,8 +102,9 @@ def main(argv=None) -> int:
     summary["hierarchy_beats_every_seed"] = {
       name: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)
       for name, other in (("best_primitive", best), ("heuristic", "heuristic"))}
-  write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary}, args.json)
-  md = table(task.id, runs, summary)
+  training = training_info(args.policy, subtasks)
+  write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary, "training": training}, args.json)
+  md = table(task.id, runs, summary) + training_table(training)
   if args.markdown:
     tmp = f"{args.markdown}.tmp-{os.getpid()}"
     with open(tmp, "w") as f:

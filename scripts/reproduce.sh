@@ -15,7 +15,7 @@
 # BENCH_TASKS (default: every registered task), BUDGET_SECONDS (a whole-run budget: PRIM_SECONDS
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
-# $OUT_DIR/runs/<task>/pipeline/compare.{json,md}; $OUT_DIR/DONE once finished.
+# $OUT_DIR/runs/<task>/pipeline/compare.{json,md}, all of them in $OUT_DIR/RESULTS.md; $OUT_DIR/DONE once finished.
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # an environment that already has the stack (e.g. a GPU machine without network, PYTHONPATH set) is used as is
@@ -84,12 +84,19 @@ for p in "${pids[@]}"; do wait "$p" || fail=1; done
 dev=()
 [[ "$EXTRA" == *"--device cpu"* ]] && dev=(--device cpu)
 [[ -n "$EVAL_SECONDS" ]] && dev+=(--seconds "$EVAL_SECONDS")
+{
+  echo "# Results $(date -u +%Y-%m-%d), $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")')"
+  echo
+  echo "\`TASKS=\"$TASKS\" NUM_ENVS=$NUM_ENVS PRIM_SECONDS=$PRIM_SECONDS SCHED_SECONDS=$SCHED_SECONDS EPISODES=$EPISODES SEEDS=\"$SEEDS\" EXTRA=\"$EXTRA\" PRIM_EXTRA=\"$PRIM_EXTRA\" bash scripts/reproduce.sh\`"
+  echo "(every primitive of these tasks trained at the same time on the one card, then the schedulers; S is the median over seeds of the per-seed median over episodes)"
+} > "$OUT_DIR/RESULTS.md"
 for t in $TASKS; do
   run="$OUT_DIR/runs/$t/pipeline"
   # shellcheck disable=SC2086
   python scripts/compare.py --task "$t" --policy "$run" --episodes "$EPISODES" --seeds $SEEDS "${dev[@]}" \
     --json "$run/compare.json" --markdown "$run/compare.md" > "$OUT_DIR/logs/${t}_compare.log" 2>&1
   cat "$run/compare.md"
+  { echo; echo "## $t"; echo; cat "$run/compare.md"; } >> "$OUT_DIR/RESULTS.md"
 done
 touch "$OUT_DIR/DONE"  # for pollers of a background run
 echo "[reproduce] done: $OUT_DIR"

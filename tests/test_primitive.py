@@ -240,6 +240,10 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
   clear = {n for n, p in last["p_lock"].items() if abs(p - 0.5) > 1e-5}  # not rounded onto 0.5
   assert {n for n in clear if last["p_lock"][n] > 0.5} == set(last["locked_deg"]) & clear
   assert all(abs(a) <= 45.0 + 1e-3 for n, a in last["locked_deg"].items() if not n.endswith("_wheel"))
+  info = json.loads((out / "run.json").read_text())
+  assert info["command"].startswith("python ") and "train/primitive.py --task car-leg-stairs" in info["command"]
+  assert info["iterations"] == 2 and info["env_steps"] == 2 * 24 * 8 and info["num_envs"] == 8
+  assert 0 < info["wall_clock_s"] < 900 and info["versions"]["mujoco-warp"]
 
   # rebuild the torch modules from the checkpoint and compare with onnxruntime
   from l2r_warp.export import AngleHead, ControlHead, MaskHead
@@ -270,6 +274,28 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
                              atol=1e-4)
   # the exported deterministic configuration is the tails' output at the sub-task start
   assert len(meta["deterministic_configuration"]["mask"]) == J
+
+
+def test_resume_continues_the_run(tmp_path):
+  """--resume loads the latest checkpoint and goes on from the next iteration; run.json then
+  counts the iterations and env steps of both parts and sums their wall-clock."""
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "4",
+         "--num-steps-per-env", "4", "--max-iterations", "1", "--device", "cpu", "--small", "--log-dir", str(tmp_path),
+         "--run-name", "r", "--save-interval", "1"]
+  out = tmp_path / "car-leg-stairs" / "r" / "subtask_0"
+  res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  first = json.loads((out / "run.json").read_text())
+  assert first["iterations"] == 1 and (out / "model_0.pt").exists()
+  res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  assert "resuming from" in res.stdout and (out / "model_1.pt").exists()
+  ckpt = torch.load(out / "model_1.pt", map_location="cpu", weights_only=False)
+  assert ckpt["iter"] == 1
+  both = json.loads((out / "run.json").read_text())
+  assert both["iterations"] == 2 and both["env_steps"] == 2 * 4 * 4
+  assert both["wall_clock_s"] > first["wall_clock_s"] and "--resume" in both["command"]
 
 
 def test_train_primitive_stops_at_its_time_budget(tmp_path):

@@ -169,6 +169,14 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert c["hierarchy_beats_every_seed"]["best_primitive"] == (h0 > b0)  # one seed here
   md = (rd / "compare.md").read_text()
   assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md
+  # what a results table needs of each training: command, card, iterations, env steps, wall-clock
+  tr = c["training"]
+  assert list(tr) == ["primitive 0", "primitive 1", "scheduler"]
+  for r in tr.values():
+    assert "train/pipeline.py" in r["command"] and "--task car-leg-narrow" in r["command"]
+    assert r["device"].startswith("cpu") and r["num_envs"] == 2 and r["iterations"] == 1
+    assert r["env_steps"] == 2 * 2 and 0 < r["wall_clock_s"] < 900
+  assert "| scheduler | cpu" in md and "train/pipeline.py" in md
   # export everything from the run's checkpoints; the hierarchy then runs from ONNX alone
   ex = [sys.executable, os.path.join(ROOT, "scripts", "export_onnx.py"), "--task", "car-leg-narrow", "--run", str(rd),
         "--hierarchy"]

@@ -289,9 +289,9 @@ class MultiTailPPO(PPO):
       # Angles given the mask: the draw was the policy's with weight w = (1 - eps) pi(m) / mu(m).
       J = mask.shape[-1]
       pol = logp_mask + math.log1p(-eps)
-      uni = torch.full_like(logp_mask, math.log(eps) - J * math.log(2.0))
-      logp_mask = torch.logaddexp(pol, uni)
-      logp_angle = torch.logaddexp(pol - logp_mask + logp_angle, uni - logp_mask + d.uniform_angle_log_density(u, mask))
+      unif = torch.full_like(logp_mask, math.log(eps) - J * math.log(2.0))  # eps x uniform mask
+      logp_mask = torch.logaddexp(pol, unif)
+      logp_angle = torch.logaddexp(pol - logp_mask + logp_angle, unif - logp_mask + d.uniform_angle_log_density(u, mask))
     return {
       "o_t": o_t, "mask": mask, "u": u, "logp_mask": logp_mask, "logp_angle": logp_angle,
       "v_mask": d.mask_value(o_t), "v_angle": d.angle_value(o_t, mask),

@@ -15,6 +15,7 @@ import time
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from l2r_warp.evaluation import write_json
 from l2r_warp.task import TaskSpec
 
 
@@ -95,13 +96,6 @@ def _versions() -> dict:
   return out
 
 
-def write_json_atomic(obj, path: str) -> None:
-  tmp = f"{path}.tmp-{os.getpid()}"
-  with open(tmp, "w") as f:
-    json.dump(obj, f, indent=1)
-  os.replace(tmp, path)
-
-
 class TimeBudgetReached(Exception):
   """Raised inside rsl-rl's loop when `AtomicRunner.time_budget_s` has passed."""
 
@@ -178,7 +172,7 @@ class AtomicRunner(OnPolicyRunner):
     torch.save(saved, tmp)
     os.replace(tmp, path)
     self.logger.save_model(path, self.current_learning_iteration)
-    write_json_atomic(self.run_info(), os.path.join(os.path.dirname(path), "run.json"))
+    write_json(self.run_info(), os.path.join(os.path.dirname(path), "run.json"))
 
   def run_info(self) -> dict:
     """What a results table needs of this training, rewritten at every checkpoint (so a run cut

@@ -39,7 +39,8 @@ EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 T0=$(date +%s)
 mkdir -p "$OUT_DIR/logs"
-echo "[reproduce] $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")'); results in $OUT_DIR"
+CARD=$(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")')
+echo "[reproduce] $CARD; results in $OUT_DIR"
 
 if [[ "$BENCH" == 1 ]]; then
   [[ -n "$BENCH_TASKS" ]] || BENCH_TASKS=$(python -c "from tasks import list_tasks; print(' '.join(list_tasks()))")
@@ -85,7 +86,7 @@ dev=()
 [[ "$EXTRA" == *"--device cpu"* ]] && dev=(--device cpu)
 [[ -n "$EVAL_SECONDS" ]] && dev+=(--seconds "$EVAL_SECONDS")
 {
-  echo "# Results $(date -u +%Y-%m-%d), $(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")')"
+  echo "# Results $(date -u +%Y-%m-%d), $CARD"
   echo
   echo "\`TASKS=\"$TASKS\" NUM_ENVS=$NUM_ENVS PRIM_SECONDS=$PRIM_SECONDS SCHED_SECONDS=$SCHED_SECONDS EPISODES=$EPISODES SEEDS=\"$SEEDS\" EXTRA=\"$EXTRA\" PRIM_EXTRA=\"$PRIM_EXTRA\" bash scripts/reproduce.sh\`"
   echo "(every primitive of these tasks trained at the same time on the one card, then the schedulers; S is the median over seeds of the per-seed median over episodes)"

@@ -96,6 +96,21 @@ def _versions() -> dict:
   return out
 
 
+_destroy_registered = False
+
+
+def _destroy_process_group_at_exit() -> None:
+  """Every entry point (primitive, --all-subtasks, scheduler, pipeline) shares one process group
+  per process; left to interpreter teardown, a gloo rank could abort at exit ("terminate called
+  without an active exception") after its work was done. Destroy it once, at exit."""
+  global _destroy_registered
+  if not _destroy_registered:
+    import atexit
+
+    atexit.register(lambda: torch.distributed.is_initialized() and torch.distributed.destroy_process_group())
+    _destroy_registered = True
+
+
 class TimeBudgetReached(Exception):
   """Raised inside rsl-rl's loop when `AtomicRunner.time_budget_s` has passed."""
 
@@ -142,13 +157,16 @@ class AtomicRunner(OnPolicyRunner):
   def _configure_multi_gpu(self) -> None:
     world = int(os.getenv("WORLD_SIZE", "1"))
     if world <= 1 or str(self.device).startswith("cuda"):
-      return super()._configure_multi_gpu()
-    self.gpu_world_size, self.is_distributed = world, True
-    self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
-    self.gpu_global_rank = int(os.getenv("RANK", "0"))
-    self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank, "world_size": world}
-    if not torch.distributed.is_initialized():
-      torch.distributed.init_process_group(backend="gloo", rank=self.gpu_global_rank, world_size=world)
+      super()._configure_multi_gpu()
+    else:
+      self.gpu_world_size, self.is_distributed = world, True
+      self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+      self.gpu_global_rank = int(os.getenv("RANK", "0"))
+      self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank, "world_size": world}
+      if not torch.distributed.is_initialized():
+        torch.distributed.init_process_group(backend="gloo", rank=self.gpu_global_rank, world_size=world)
+    if torch.distributed.is_initialized():
+      _destroy_process_group_at_exit()
 
   def parameters_agree(self) -> bool:
     """True when every rank holds the same parameters (an all-gather of their checksums)."""

@@ -11,7 +11,8 @@
 # PRIM_SECONDS (600), SCHED_SECONDS (300), MAX_ITERATIONS (100000: the budgets decide),
 # BENCH (1: benchmark every registered task first), EPISODES (64), SEEDS ("0 1 2"), EVAL_SECONDS
 # (the task's horizon), EXTRA (more flags for every training, e.g. "--small --device cpu" for a
-# CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--stage-opt-start-steps 2000000"),
+# CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--configuration expert"), SCHED_EXTRA
+# (flags for the schedulers only, e.g. "--num-envs 1024 --num-steps-per-env 8": later flags win),
 # BENCH_TASKS (default: every registered task), BUDGET_SECONDS (a whole-run budget: PRIM_SECONDS
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
@@ -33,6 +34,7 @@ SEEDS=${SEEDS:-"0 1 2"}
 EVAL_SECONDS=${EVAL_SECONDS:-}
 EXTRA=${EXTRA:-}
 PRIM_EXTRA=${PRIM_EXTRA:-}
+SCHED_EXTRA=${SCHED_EXTRA:-}
 BENCH_TASKS=${BENCH_TASKS:-}
 BUDGET_SECONDS=${BUDGET_SECONDS:-}
 EVAL_RESERVE=${EVAL_RESERVE:-300}
@@ -76,7 +78,7 @@ for p in "${pids[@]}"; do wait "$p" || fail=1; done
 pids=()
 for t in $TASKS; do
   python train/scheduler.py --task "$t" --primitives "$OUT_DIR/runs/$t/pipeline" --max-iterations "$MAX_ITERATIONS" \
-    --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &
+    --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" $SCHED_EXTRA > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &
   pids+=($!)
 done
 for p in "${pids[@]}"; do wait "$p" || fail=1; done
@@ -88,7 +90,7 @@ dev=()
 {
   echo "# Results $(date -u +%Y-%m-%d), $CARD"
   echo
-  echo "\`TASKS=\"$TASKS\" NUM_ENVS=$NUM_ENVS PRIM_SECONDS=$PRIM_SECONDS SCHED_SECONDS=$SCHED_SECONDS EPISODES=$EPISODES SEEDS=\"$SEEDS\" EXTRA=\"$EXTRA\" PRIM_EXTRA=\"$PRIM_EXTRA\" bash scripts/reproduce.sh\`"
+  echo "\`TASKS=\"$TASKS\" NUM_ENVS=$NUM_ENVS PRIM_SECONDS=$PRIM_SECONDS SCHED_SECONDS=$SCHED_SECONDS EPISODES=$EPISODES SEEDS=\"$SEEDS\" EXTRA=\"$EXTRA\" PRIM_EXTRA=\"$PRIM_EXTRA\" SCHED_EXTRA=\"$SCHED_EXTRA\" bash scripts/reproduce.sh\`"
   echo "(every primitive of these tasks trained at the same time on the one card, then the schedulers; S is the median over seeds of the per-seed median over episodes)"
 } > "$OUT_DIR/RESULTS.md"
 for t in $TASKS; do

@@ -26,7 +26,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   """S per episode for each seed (one episode per world, `episodes` worlds), per-seed medians,
   their median and standard deviation across seeds, the switches made and where (x).
   `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set)."""
-  from l2r_warp.runner import SchedulerRunner, latest_checkpoint
+  from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env
 
   if mode not in MODES:
@@ -62,7 +62,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
       ckpt = latest_checkpoint(sched_dir)
       cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
       runner = SchedulerRunner(senv, cfg, log_dir=None, device=e.sim.device)
-      runner.load(ckpt)
+      runner.load(ckpt, load_cfg=WEIGHTS_ONLY)  # also a compact checkpoint (no optimizer state)
       act = runner.get_inference_policy(device=e.sim.device)
     results["L_map"] = e.L_map
     N = senv.num_envs

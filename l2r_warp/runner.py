@@ -78,6 +78,38 @@ def latest_checkpoint(run_dir: str) -> str | None:
   return max(found)[1] if found else None
 
 
+# rsl-rl load_cfg for a policy's use (evaluation, export) or a compact checkpoint: no optimizer state
+WEIGHTS_ONLY = {"actor": True, "critic": True, "optimizer": False, "iteration": True}
+COMPACT_MIN_NUMEL = 65536  # tensors this large (the MLPs' weight matrices) are stored in float16
+
+
+def compact_checkpoint(src: str, dst: str) -> str:
+  """A checkpoint small enough to carry off a machine that may be taken back (a Tab. 5
+  primitive with Adam state is ~80 MB; this is ~13 MB): the optimizer states are dropped and
+  every floating tensor of COMPACT_MIN_NUMEL elements or more is stored as float16 (biases,
+  observation normalisers and stds stay float32). It loads like the original (train/scheduler.py
+  --primitives, scripts/evaluate.py, export) and `--resume` continues from it with fresh
+  optimizers. Atomic, like every checkpoint here."""
+  ckpt = torch.load(src, map_location="cpu", weights_only=False)
+  if ckpt.get("compact"):
+    raise ValueError(f"{src} is already a compact checkpoint")
+
+  def shrink(v):
+    if isinstance(v, dict):
+      return {k: shrink(x) for k, x in v.items()}
+    if torch.is_tensor(v) and v.is_floating_point() and v.numel() >= COMPACT_MIN_NUMEL:
+      return v.to(torch.float16)
+    return v
+
+  out = {k: shrink(v) for k, v in ckpt.items() if not k.endswith("optimizer_state_dict")}
+  out["compact"] = {"dtype": "float16", "min_numel": COMPACT_MIN_NUMEL, "from": os.path.basename(src)}
+  os.makedirs(os.path.dirname(os.path.abspath(dst)), exist_ok=True)
+  tmp = f"{dst}.tmp-{os.getpid()}"
+  torch.save(out, tmp)
+  os.replace(tmp, dst)
+  return dst
+
+
 def _card(device) -> str:
   if str(device).startswith("cuda") and torch.cuda.is_available():
     return torch.cuda.get_device_name(torch.device(device))
@@ -210,7 +242,9 @@ class AtomicRunner(OnPolicyRunner):
     path = latest_checkpoint(run_dir)
     if path is None:
       raise FileNotFoundError(f"--resume: no model_*.pt checkpoint in {run_dir}")
-    self.load(path)
+    compact = torch.load(path, map_location="cpu", weights_only=False).get("compact")
+    # a compact checkpoint has no optimizer state: the optimizers start afresh
+    self.load(path, load_cfg=WEIGHTS_ONLY if compact else None)
     self.current_learning_iteration += 1
     info = os.path.join(run_dir, "run.json")
     if os.path.exists(info):

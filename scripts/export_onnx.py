@@ -37,7 +37,7 @@ def main(argv=None) -> int:
 
   from l2r_warp.env import make_env
   from l2r_warp.export import export_hierarchy, export_primitive
-  from l2r_warp.runner import PrimitiveRunner, SchedulerRunner, latest_checkpoint
+  from l2r_warp.runner import WEIGHTS_ONLY, PrimitiveRunner, SchedulerRunner, latest_checkpoint
 
   for d in subdirs:
     i = int(d.rsplit("_", 1)[1])
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
     env = make_env(task.id, 1, device=args.device, subtask=i)
     runner = PrimitiveRunner(env, cfg, log_dir=None, device=env.sim.device)
-    runner.load(ckpt)
+    runner.load(ckpt, load_cfg=WEIGHTS_ONLY)
     export_primitive(runner.alg, env, os.path.join(d, "onnx"), subtask=i)
     print(f"[export] primitive {i} from {ckpt} -> {d}/onnx")
   if args.hierarchy:
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
 
     senv = make_scheduler_env(task, args.run, 1, args.device, 0, interval=info.get("interval"))
     runner = SchedulerRunner(senv, info["train_cfg"], log_dir=None, device=senv.env.sim.device)
-    runner.load(ckpt)
+    runner.load(ckpt, load_cfg=WEIGHTS_ONLY)
     export_hierarchy(senv, runner.get_inference_policy(device=senv.env.sim.device), os.path.join(args.run, "hierarchy"))
     print(f"[export] hierarchy from {ckpt} -> {args.run}/hierarchy")
   return 0

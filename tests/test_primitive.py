@@ -278,7 +278,8 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
 
 def test_resume_continues_the_run(tmp_path):
   """--resume loads the latest checkpoint and goes on from the next iteration; run.json then
-  counts the iterations and env steps of both parts and sums their wall-clock."""
+  counts the iterations and env steps of both parts and sums their wall-clock. A compact copy
+  of the run (scripts/compact_checkpoint.py) holds the same primitive and resumes as well."""
   env = dict(os.environ, PYTHONPATH=ROOT)
   cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "4",
          "--num-steps-per-env", "4", "--max-iterations", "1", "--device", "cpu", "--small", "--log-dir", str(tmp_path),
@@ -296,6 +297,46 @@ def test_resume_continues_the_run(tmp_path):
   both = json.loads((out / "run.json").read_text())
   assert both["iterations"] == 2 and both["env_steps"] == 2 * 4 * 4
   assert both["wall_clock_s"] > first["wall_clock_s"] and "--resume" in both["command"]
+
+  # a compact copy (what a GPU machine that may be taken back can return): no optimizer state,
+  # float16 weight matrices within float16 rounding of the originals, the same primitive
+  from l2r_warp.env import make_env
+  from l2r_warp.runner import COMPACT_MIN_NUMEL
+  from l2r_warp.scheduler import load_primitive
+
+  carry = tmp_path / "carry"
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "compact_checkpoint.py"),
+                        str(tmp_path / "car-leg-stairs" / "r"), str(carry / "car-leg-stairs" / "r")],
+                       capture_output=True, text=True, env=env, timeout=300)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  small = carry / "car-leg-stairs" / "r" / "subtask_0"
+  comp = torch.load(small / "model_1.pt", map_location="cpu", weights_only=False)
+  assert (small / "run.json").exists() and (small / "design.jsonl").exists()
+  assert not [k for k in comp if k.endswith("optimizer_state_dict")] and comp["iter"] == 1
+  halves = 0
+  for part in ("actor_state_dict", "critic_state_dict", "design_state_dict"):
+    for k, v in ckpt[part].items():
+      c = comp[part][k]
+      if v.is_floating_point() and v.numel() >= COMPACT_MIN_NUMEL:
+        assert c.dtype == torch.float16
+        halves += 1
+        assert torch.all((c.float() - v).abs() <= v.abs() * 2.0**-11 + 2.0**-24), k  # round to nearest, 11-bit mantissa
+      else:
+        assert torch.equal(c, v), k
+  assert halves >= 2  # the 256 x 256 hidden layers of --small at least
+  e = make_env("car-leg-stairs", 4, device="cpu", seed=3, subtask=0)
+  orig, back = load_primitive(str(out / "model_1.pt"), e, 0), load_primitive(str(small / "model_1.pt"), e, 0)
+  obs = e.get_observations()
+  a, b = orig.control(obs), back.control(obs)
+  assert torch.allclose(a, b, atol=2e-2) and not torch.allclose(a, torch.zeros_like(a), atol=2e-2)
+  assert torch.allclose(orig.angles, back.angles, atol=2e-2)  # (the mask is p > 0.5 of a barely trained tail: not compared)
+  # --resume from the compact copy: fresh optimizers, the next iteration, the summed wall-clock
+  res = subprocess.run([*cmd[:-6], "--log-dir", str(carry), "--run-name", "r", "--save-interval", "1", "--resume"],
+                       capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  third = torch.load(small / "model_2.pt", map_location="cpu", weights_only=False)
+  assert third["iter"] == 2 and "optimizer_state_dict" in third and not third.get("compact")
+  assert json.loads((small / "run.json").read_text())["iterations"] == 3
 
 
 def test_train_primitive_stops_at_its_time_budget(tmp_path):

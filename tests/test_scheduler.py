@@ -191,6 +191,16 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert h.meta["interval"] == 3 and h.K == 2
   choices, qpos = h.rollout(make_env("car-leg-narrow", 2, device="cpu"), steps=3)
   assert choices.shape == (1, 2) and np.isfinite(qpos).all()
+  # the compact copy of the whole run (what a GPU machine that may be taken back returns) evaluates as a hierarchy
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "compact_checkpoint.py"), str(rd), str(tmp_path / "c")],
+                       capture_output=True, text=True, env=env, timeout=300)
+  assert res.returncode == 0 and res.stdout.count("MiB") == 3, res.stdout + res.stderr[-2000:]  # 2 primitives, 1 scheduler
+  assert "optimizer_state_dict" not in torch.load(tmp_path / "c" / "scheduler" / "model_0.pt", weights_only=False)
+  res = subprocess.run([*ev[:ev.index("--policy") + 1], str(tmp_path / "c"), "--mode", "hierarchy", "--episodes", "2",
+                        "--seeds", "0", "--seconds", "1.2", "--interval", "3", "--device", "cpu",
+                        "--json", str(tmp_path / "c.json")], capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stderr[-2000:]
+  assert len(json.loads((tmp_path / "c.json").read_text())["seeds"]["0"]["S"]) == 2
 
 
 def test_scheduler_cli_rejects_bad_input(tmp_path):

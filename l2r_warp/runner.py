@@ -78,6 +78,13 @@ def latest_checkpoint(run_dir: str) -> str | None:
   return max(found)[1] if found else None
 
 
+def atomic_torch_save(obj, path: str) -> None:
+  """torch.save to a temporary name, then renamed: never a half-written checkpoint."""
+  tmp = f"{path}.tmp-{os.getpid()}"
+  torch.save(obj, tmp)
+  os.replace(tmp, path)
+
+
 # rsl-rl load_cfg for a policy's use (evaluation, export) or a compact checkpoint: no optimizer state
 WEIGHTS_ONLY = {"actor": True, "critic": True, "optimizer": False, "iteration": True}
 COMPACT_MIN_NUMEL = 65536  # tensors this large (the MLPs' weight matrices) are stored in float16
@@ -104,9 +111,7 @@ def compact_checkpoint(src: str, dst: str) -> str:
   out = {k: shrink(v) for k, v in ckpt.items() if not k.endswith("optimizer_state_dict")}
   out["compact"] = {"dtype": "float16", "min_numel": COMPACT_MIN_NUMEL, "from": os.path.basename(src)}
   os.makedirs(os.path.dirname(os.path.abspath(dst)), exist_ok=True)
-  tmp = f"{dst}.tmp-{os.getpid()}"
-  torch.save(out, tmp)
-  os.replace(tmp, dst)
+  atomic_torch_save(out, dst)
   return dst
 
 
@@ -218,9 +223,7 @@ class AtomicRunner(OnPolicyRunner):
     saved["infos"] = {"train_cfg": self.cfg, "task": self.env.cfg.id, "subtask": getattr(self.env, "subtask", None),
                       "interval": getattr(self.env, "interval", None),
                       **(infos or {})}
-    tmp = f"{path}.tmp-{os.getpid()}"
-    torch.save(saved, tmp)
-    os.replace(tmp, path)
+    atomic_torch_save(saved, path)
     self.logger.save_model(path, self.current_learning_iteration)
     write_json(self.run_info(), os.path.join(os.path.dirname(path), "run.json"))
 

@@ -330,7 +330,7 @@ def test_resume_continues_the_run(tmp_path):
   a, b = orig.control(obs), back.control(obs)
   assert torch.allclose(a, b, atol=2e-2) and not torch.allclose(a, torch.zeros_like(a), atol=2e-2)
   assert torch.allclose(orig.angles, back.angles, atol=2e-2)  # (the mask is p > 0.5 of a barely trained tail: not compared)
-  # --resume from the compact copy: fresh optimizers, the next iteration, the summed wall-clock
+  # --resume from the compact copy: fresh optimizers (saved again), the next iteration, run.json counting on
   res = subprocess.run([*cmd[:-6], "--log-dir", str(carry), "--run-name", "r", "--save-interval", "1", "--resume"],
                        capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import mujoco
+import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
@@ -18,6 +19,7 @@ from l2r_warp.media import Media
 from l2r_warp.robot import add_robot
 from l2r_warp.sim import Simulator, TransitionConfig, default_device
 from l2r_warp.task import TaskSpec
+from l2r_warp.terrain import NO_CEILING
 
 _INTEGRATORS = {
   "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -64,7 +66,11 @@ def build_spec(task: TaskSpec) -> tuple[mujoco.MjSpec, dict, Media | None]:
 
 
 class ReconfigEnv(VecEnv):
-  def __init__(self, task: TaskSpec, num_envs: int, device: str | None = None, seed: int = 0, subtask: int | None = None):
+  """`curriculum`: with a `subtask` that declares a `TerrainCurriculum`, scale each world's relief
+  by its own level (training primitives); otherwise every world sees the task's map."""
+
+  def __init__(self, task: TaskSpec, num_envs: int, device: str | None = None, seed: int = 0, subtask: int | None = None,
+               curriculum: bool = False):
     if subtask is not None and not (0 <= subtask < len(task.subtasks)):
       raise ValueError(f"task {task.id}: subtask must be in [0, {len(task.subtasks)}), got {subtask}")
     self.task = task
@@ -94,6 +100,10 @@ class ReconfigEnv(VecEnv):
     self._ground = torch.as_tensor(prof["ground"], device=dev)
     self._ceiling = torch.as_tensor(prof["ceiling"], device=dev)
     self._surface = torch.as_tensor(prof["surface"], device=dev)
+    self._scale = None  # per-world relief scale of the terrain curriculum (None: the task's map)
+    self.curriculum = task.subtasks[subtask].curriculum if curriculum and subtask is not None else None
+    if self.curriculum is not None:
+      self._init_curriculum(prof)
     r = task.reward
     if r.updown and r.updown_clearance is not None:  # highest ground over [x, x + lookahead], per profile bin
       n = max(1, int(math.ceil(r.updown_lookahead / self._pdx)) + 1)
@@ -129,14 +139,74 @@ class ReconfigEnv(VecEnv):
     idx = ((x - self._px0) / self._pdx).round().long().clamp(0, table.numel() - 1)
     return table[idx]
 
+  def _relief(self, h: torch.Tensor) -> torch.Tensor:
+    """Heights h ([N] or [N, k], one row per world) under each world's curriculum scale."""
+    if self._scale is None:
+      return h
+    s = self._scale if h.dim() == 1 else self._scale[:, None]
+    return self._base + s * (h - self._base)
+
   def ground(self, x):
-    return self._profile(self._ground, x)
+    return self._relief(self._profile(self._ground, x))
 
   def ceiling(self, x):
-    return self._profile(self._ceiling, x)
+    c = self._profile(self._ceiling, x)
+    if self._scale is None:
+      return c
+    return torch.where(self._profile(self._ceiling_open, x), self.ground(x) + NO_CEILING, c)
 
   def surface(self, x):
-    return self._profile(self._surface, x)
+    w = self._profile(self._surface, x)
+    if self._scale is None:
+      return w
+    return torch.where(self._profile(self._wet, x), w, self.ground(x))
+
+  # ------------------------------------------------------------------ terrain curriculum
+  def _init_curriculum(self, prof):
+    """Finds the boxes the curriculum moves (floor/* and wall/*; ceilings keep their height) and
+    gives every world its starting level."""
+    mjm, dev, c = self.sim.mjm, self.sim.torch_device, self.curriculum
+    self._base = float(self.task.map.base_height)
+    self._ceiling_open = torch.as_tensor(prof["ceiling"] - prof["ground"] >= NO_CEILING - 1e-3, device=dev)
+    self._wet = torch.as_tensor(prof["surface"] > prof["ground"] + 1e-6, device=dev)
+    idx, z0, rel = [], [], []
+    for g in range(mjm.ngeom):
+      name = mjm.geom(g).name
+      if not name.startswith(("floor/", "wall/")) or mjm.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+        continue
+      if mjm.geom_bodyid[g] != 0 or not np.allclose(mjm.geom_quat[g], (1, 0, 0, 0), atol=1e-9):
+        raise ValueError(f"task {self.task.id}: the terrain curriculum moves static axis-aligned boxes; "
+                         f"geom {name} is rotated (a Slope) or not static")
+      idx.append(g)
+      z0.append(mjm.geom_pos[g, 2])
+      rel.append(mjm.geom_pos[g, 2] + mjm.geom_size[g, 2] - self._base)
+    self._relief_geoms = torch.tensor(idx, dtype=torch.long, device=dev)
+    self._relief_z0 = torch.tensor(z0, dtype=torch.float32, device=dev)
+    self._relief_top = torch.tensor(rel, dtype=torch.float32, device=dev)
+    u = torch.rand(self.num_envs, generator=self.gen, device=dev)
+    self._scale = c.min_scale + u * (c.start - c.min_scale)
+    self._apply_relief(torch.ones(self.num_envs, dtype=torch.bool, device=dev))
+
+  def _apply_relief(self, mask: torch.Tensor):
+    """Moves the masked worlds' relief boxes (their static geom_xpos, which MJWarp computes once
+    and never again) so that each top sits at base + s * (top - base)."""
+    if self._relief_geoms.numel() == 0:
+      return
+    gz = self.sim.geom_xpos[:, self._relief_geoms, 2]
+    z = self._relief_z0 + (self._scale[:, None] - 1.0) * self._relief_top
+    self.sim.geom_xpos[:, self._relief_geoms, 2] = torch.where(mask[:, None], z, gz)
+
+  def _update_curriculum(self, done: torch.Tensor, x: torch.Tensor):
+    c = self.curriculum
+    progress = x - self.start_x
+    delta = (done & (progress >= c.promote)).float() - (done & (progress < c.demote)).float()
+    self._scale.copy_((self._scale + c.step * delta).clamp(c.min_scale, 1.0))
+    self._apply_relief(done)
+
+  @property
+  def terrain_scale(self) -> torch.Tensor | None:
+    """Each world's relief scale (None without a curriculum)."""
+    return self._scale
 
   # ------------------------------------------------------------------ resets
   def reset(self):
@@ -241,7 +311,7 @@ class ReconfigEnv(VecEnv):
       climb = self.ground(ahead) > z + r.updown_threshold
       rise = vz
       if r.updown_clearance is not None:
-        cap = self._profile(self._ground_ahead_max, x) + r.updown_clearance
+        cap = self._relief(self._profile(self._ground_ahead_max, x)) + r.updown_clearance
         rise = (torch.minimum(z, cap) - torch.minimum(self._last_z, cap)) / self.dt
       up = torch.where(covered, torch.zeros_like(vz), torch.where(descend, -vz, rise)) * r.updown
       fwd = torch.where(~covered & (descend | climb), torch.zeros_like(forward), forward)
@@ -269,6 +339,8 @@ class ReconfigEnv(VecEnv):
     if tm.contact:
       term |= sim.touched
     time_out = self.episode_length_buf >= self.max_episode_length
+    if self._scale is not None:  # a curriculum episode ends (as a time-out) once it earns its promotion
+      time_out |= x - self.start_x >= self.curriculum.promote
     rew = torch.where(term, rew - r.crash_penalty, rew)
     rew = torch.where(finite, rew, torch.full_like(rew, -r.crash_penalty))
     dones = term | time_out
@@ -287,6 +359,10 @@ class ReconfigEnv(VecEnv):
       },
       "S": S,
     }
+    if self._scale is not None:
+      extras["log"]["/terrain_scale"] = self._scale.mean()
+      extras["log"]["/terrain_scale_max"] = self._scale.max()
+      self._update_curriculum(dones, x)  # before the reset: new starts stand on the new relief
     self._last_x.copy_(x)
     self._last_z.copy_(z)
     self._reset_mask(dones, forward=False)
@@ -294,7 +370,7 @@ class ReconfigEnv(VecEnv):
 
 
 def make_env(task: str | TaskSpec, num_envs: int, device: str | None = None, seed: int = 0,
-             subtask: int | None = None) -> ReconfigEnv:
+             subtask: int | None = None, curriculum: bool = False) -> ReconfigEnv:
   """Builds a registered task (by id) or a TaskSpec as a ReconfigEnv."""
   if isinstance(task, str):
     from tasks import get_task
@@ -302,4 +378,4 @@ def make_env(task: str | TaskSpec, num_envs: int, device: str | None = None, see
     task = get_task(task)
   if not isinstance(num_envs, int) or num_envs < 1:
     raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-  return ReconfigEnv(task, num_envs, device=device, seed=seed, subtask=subtask)
+  return ReconfigEnv(task, num_envs, device=device, seed=seed, subtask=subtask, curriculum=curriculum)

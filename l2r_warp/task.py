@@ -107,15 +107,46 @@ class Configuration:
 
 
 @dataclasses.dataclass(frozen=True)
+class TerrainCurriculum:
+  """A per-world terrain curriculum for training a sub-task's primitive (ours; the paper has none).
+
+  Each world has a relief scale s in [min_scale, 1]: every floor and wall box of the map sits
+  with its top at base + s * (top - base), and the observed profile is scaled the same way, so
+  s = 0 is flat ground and s = 1 the task's map. Worlds start at s ~ U(min_scale, start); when a
+  world's episode ends, s rises by `step` if the robot got `promote` metres (along x) from its
+  start, and falls by `step` if it got less than `demote` (as in legged_gym's terrain levels).
+  An episode ends, as a time-out (its value bootstrapped), once the robot gets `promote` metres,
+  so levels change every few seconds of simulated time rather than once per horizon.
+  Evaluation and the scheduler always use s = 1."""
+
+  promote: float
+  demote: float
+  start: float = 0.5
+  step: float = 0.1
+  min_scale: float = 0.0
+
+  def __post_init__(self):
+    if not 0.0 <= self.min_scale <= self.start <= 1.0:
+      raise ValueError(f"TerrainCurriculum needs 0 <= min_scale <= start <= 1, got min_scale={self.min_scale}, "
+                       f"start={self.start}")
+    if not 0.0 < self.step <= 1.0:
+      raise ValueError(f"TerrainCurriculum.step must be in (0, 1], got {self.step}")
+    if not self.demote < self.promote:
+      raise ValueError(f"TerrainCurriculum needs demote < promote, got demote={self.demote}, promote={self.promote}")
+
+
+@dataclasses.dataclass(frozen=True)
 class SubTask:
   """A sub-task starts on its sub-terrain: at `x` (default: where map segment `segment`
-  begins, plus `offset`), with the domain expert's configuration for it."""
+  begins, plus `offset`), with the domain expert's configuration for it. `curriculum`: how its
+  primitive's training eases the terrain (None: always the task's map)."""
 
   name: str
   expert: Configuration
   segment: int = 0
   offset: float = 0.0
   x: float | None = None
+  curriculum: TerrainCurriculum | None = None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,12 +13,18 @@
 # (the task's horizon), EXTRA (more flags for every training, e.g. "--small --device cpu" for a
 # CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--configuration expert"), SCHED_EXTRA
 # (flags for the schedulers only, e.g. "--num-envs 1024 --num-steps-per-env 8": later flags win),
+# PRIM_ITERATIONS (iteration caps by sub-task index, e.g. "60": sub-task 0 of every task stops after
+# 60 iterations and leaves the card to the others; "-" or a missing entry: MAX_ITERATIONS),
 # BENCH_TASKS (default: every registered task), BUDGET_SECONDS (a whole-run budget: PRIM_SECONDS
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}, all of them in $OUT_DIR/RESULTS.md; $OUT_DIR/DONE once finished.
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+read -r -a PRIM_ITERS <<< "${PRIM_ITERATIONS:-}"
+for n in "${PRIM_ITERS[@]}"; do
+  [[ "$n" == "-" || "$n" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_ITERATIONS entries must be positive integers or -, got '$n'" >&2; exit 2; }
+done
 # an environment that already has the stack (e.g. a GPU machine without network, PYTHONPATH set) is used as is
 if ! python -c "import torch, warp, mujoco_warp, rsl_rl, l2r_warp" 2>/dev/null; then
   source scripts/install.sh
@@ -66,7 +72,9 @@ pids=()
 for t in $TASKS; do
   K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
   for ((i = 0; i < K; i++)); do
-    python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$MAX_ITERATIONS" \
+    its=${PRIM_ITERS[$i]:--}
+    [[ "$its" == "-" ]] && its=$MAX_ITERATIONS
+    python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$its" \
       --max-seconds "$PRIM_SECONDS" --save-interval 100 "${common[@]}" $PRIM_EXTRA > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
     pids+=($!)
   done
@@ -90,7 +98,7 @@ dev=()
 {
   echo "# Results $(date -u +%Y-%m-%d), $CARD"
   echo
-  echo "\`TASKS=\"$TASKS\" NUM_ENVS=$NUM_ENVS PRIM_SECONDS=$PRIM_SECONDS SCHED_SECONDS=$SCHED_SECONDS EPISODES=$EPISODES SEEDS=\"$SEEDS\" EXTRA=\"$EXTRA\" PRIM_EXTRA=\"$PRIM_EXTRA\" SCHED_EXTRA=\"$SCHED_EXTRA\" bash scripts/reproduce.sh\`"
+  echo "\`TASKS=\"$TASKS\" NUM_ENVS=$NUM_ENVS PRIM_SECONDS=$PRIM_SECONDS PRIM_ITERATIONS=\"${PRIM_ITERATIONS:-}\" SCHED_SECONDS=$SCHED_SECONDS EPISODES=$EPISODES SEEDS=\"$SEEDS\" EXTRA=\"$EXTRA\" PRIM_EXTRA=\"$PRIM_EXTRA\" SCHED_EXTRA=\"$SCHED_EXTRA\" bash scripts/reproduce.sh\`"
   echo "(every primitive of these tasks trained at the same time on the one card, then the schedulers; S is the median over seeds of the per-seed median over episodes)"
 } > "$OUT_DIR/RESULTS.md"
 for t in $TASKS; do

@@ -12,7 +12,8 @@ steps; the last flight repeats beyond L_map. Observed and simulated stairs are t
 """
 
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
-from l2r_warp.task import Configuration, SimParams, SubTask, TaskSpec, TerminationParams, TrainParams
+from l2r_warp.task import (Configuration, SimParams, SubTask, TaskSpec, TerminationParams, TerrainCurriculum,
+                           TrainParams)
 from l2r_warp.terrain import Map, NarrowLane, Plane, Stairs
 
 TIRE_R = 0.2
@@ -55,13 +56,18 @@ WALKER = Configuration("walker", {**_locks(roll=deg(-30), steer=0.0), **{f"{l}_w
 # narrow lane: legs folded up under the torso (roll and knee), wheels driven
 FOLDED = Configuration("folded-car", _locks(pitch=0.0, roll=deg(-75), knee=deg(75), steer=0.0))
 
+# the stairs primitive trains on stairs whose rise grows per world from flat (0.4 m at scale 1):
+# a world's next episode is steeper once its robot gets 8 m up (from 2 m before the first riser:
+# 12 steps), flatter when it stays within 3 m of its start (not past the second riser)
+STAIRS_CURRICULUM = TerrainCurriculum(promote=8.0, demote=3.0, start=0.5, step=0.1)
+
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
 
 STAIRS = TaskSpec(
   id="car-leg-stairs",
   robot=robot(),
   map=Map([Plane(100.0), Stairs(0.5, 0.4, 30), Plane(60.0), Stairs(0.5, 0.4, 28)], x_start=0.0, x_end=260.0),
-  subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=-2.0)],
+  subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=-2.0, curriculum=STAIRS_CURRICULUM)],
   horizon=28.0,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),

@@ -136,6 +136,64 @@ def test_legged_configuration_stands():
   assert math.degrees(math.acos(min(1.0, up_z))) < 10
 
 
+def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
+  """The stairs primitive's curriculum, two worlds at relief scales 0.25 and 1. The 5th stair's
+  box top is at 5 * 0.4 * s (0.5 m, 2 m); the walker set down on the landing (12 m up at scale 1)
+  stands 12 * (1 - 0.25) = 9 m higher in the second world (within 2 cm) after 1.2 s, at the same
+  height above its observed ground in both; the observed stairs are scaled by s exactly."""
+  from l2r_warp.task import TerrainCurriculum
+
+  env = make_env("car-leg-stairs", 2, device="cpu", subtask=1, curriculum=True)
+  sim, c = env.sim, env.curriculum
+  assert c is not None and (env.terrain_scale >= c.min_scale).all() and (env.terrain_scale <= c.start).all()
+  assert make_env("car-leg-stairs", 1, device="cpu", subtask=1).terrain_scale is None  # off unless asked
+  env.terrain_scale.copy_(torch.tensor([0.25, 1.0]))
+  env._apply_relief(torch.ones(2, dtype=torch.bool))
+  x_stairs = env.task.map.segment_starts()[1][0]
+  fifth = [g for g in range(sim.mjm.ngeom) if abs(sim.mjm.geom_pos[g, 0] - (x_stairs + 2.25)) < 1e-6
+           and sim.mjm.geom(g).name.startswith("floor/")]
+  assert len(fifth) == 1
+  top = sim.geom_xpos[:, fifth[0], 2] + float(sim.mjm.geom_size[fifth[0], 2])
+  assert top.tolist() == pytest.approx([0.5, 2.0], abs=1e-5)
+  xs = x_stairs + torch.linspace(0.1, 14.9, 30).expand(2, -1)
+  g = env.ground(xs)
+  assert g[0].tolist() == pytest.approx((0.25 * g[1]).tolist(), abs=1e-5)
+  assert g[1, -1].item() == pytest.approx(12.0, abs=1e-5)
+
+  env.set_expert_configuration(1)
+  x = torch.full((2,), x_stairs + 25.0)
+  qpos = env._qpos0.expand(2, -1).clone()
+  qpos[:, 0], qpos[:, 2] = x, env.ground(x) + env.task.robot.start_height
+  sim.reset(qpos=qpos, qvel=torch.zeros(2, sim.mjm.nv))
+  env.start_x.copy_(x)
+  for _ in range(30):
+    _, _, dones, _ = env.step(torch.zeros(2, env.num_actions))
+    assert not dones.any()
+  z = sim.qpos[:, 2]
+  assert (z[1] - z[0]).item() == pytest.approx(9.0, abs=0.02)
+  h = z - env.ground(sim.qpos[:, 0])
+  assert h[0].item() == pytest.approx(h[1].item(), abs=0.02) and h[0].item() > 0.2  # standing, not sunk in
+
+  # a world that got `promote` metres ends its episode as a time-out, one level up, and restarts
+  # at the sub-task's start on its new relief
+  env.start_x[0] = sim.qpos[0, 0] - c.promote - 0.05
+  _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
+  assert dones.tolist() == [1, 0] and extras["time_outs"].tolist() == [True, False]
+  assert env.terrain_scale.tolist() == pytest.approx([0.25 + c.step, 1.0])
+  assert sim.qpos[0, 0].item() == pytest.approx(x_stairs - 2.0, abs=1e-4)
+  env.terrain_scale[0] = 0.25
+  # levels: >= promote metres raise the scale by one step, < demote lower it; clamped to [min_scale, 1]
+  env.start_x.copy_(sim.qpos[:, 0])
+  env._update_curriculum(torch.tensor([True, True]), env.start_x + torch.tensor([c.promote, c.promote]))
+  assert env.terrain_scale.tolist() == pytest.approx([0.25 + c.step, 1.0])
+  env._update_curriculum(torch.tensor([False, True]), env.start_x + torch.tensor([0.0, c.demote - 0.1]))
+  assert env.terrain_scale.tolist() == pytest.approx([0.25 + c.step, 1.0 - c.step])
+  top = sim.geom_xpos[:, fifth[0], 2] + float(sim.mjm.geom_size[fifth[0], 2])
+  assert top.tolist() == pytest.approx([2.0 * (0.25 + c.step), 2.0 * (1.0 - c.step)], abs=1e-5)
+  with pytest.raises(ValueError, match="demote < promote"):
+    TerrainCurriculum(promote=1.0, demote=2.0)
+
+
 def test_swimming_configuration_propels_itself():
   """Wheel-fly (swim)'s boat: in the pool, the propellers drive it > 1 m forward in 2 s."""
   from tasks.wheel_fly import SPIN

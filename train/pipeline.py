@@ -33,6 +33,7 @@ def main(argv=None) -> int:
   p.add_argument("--stage-opt-start-steps", type=positive, default=None, help="see train/primitive.py")
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: primitives in the domain experts' configurations (an ablation of the design tails)")
+  p.add_argument("--no-curriculum", action="store_true", help="see train/primitive.py")
   p.add_argument("--small", action="store_true")
   p.add_argument("--compare", action="store_true", help="evaluate hierarchy, heuristic and each primitive at the end")
   p.add_argument("--eval-episodes", type=positive, default=64, help="with --compare: worlds (episodes) per seed")

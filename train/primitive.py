@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: every episode in the sub-task's domain-expert configuration, only the control "
                       "tail trains (the paper's manually-designed baseline); default: the design tails learn it")
+  p.add_argument("--no-curriculum", action="store_true",
+                 help="train on the task's map from the start, also where the sub-task declares a terrain curriculum")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
@@ -50,7 +52,8 @@ def train_one(args, task, subtask: int, run_dir: str):
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed + subtask)
-  env = make_env(task.id, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask)
+  env = make_env(task.id, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask,
+                 curriculum=not getattr(args, "no_curriculum", False))
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval, **hidden)

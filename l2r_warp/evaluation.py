@@ -22,10 +22,13 @@ class EvaluationError(ValueError):
 
 
 def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
-             device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25) -> dict:
+             device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25,
+             start_subtask: int | None = None) -> dict:
   """S per episode for each seed (one episode per world, `episodes` worlds), per-seed medians,
   their median and standard deviation across seeds, the switches made and where (x).
-  `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set)."""
+  `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
+  `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
+  at full height); S is still measured from the map's start."""
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env
 
@@ -40,12 +43,23 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     raise EvaluationError(f"seconds must be > 0, got {seconds}")
   if episodes < 1:
     raise EvaluationError(f"episodes must be >= 1, got {episodes}")
+  if start_subtask is not None:
+    from tasks import get_task
+
+    n_sub = len((get_task(task) if isinstance(task, str) else task).subtasks)
+    if not 0 <= start_subtask < n_sub:
+      raise EvaluationError(f"start_subtask must be in [0, {n_sub}), got {start_subtask}")
   seeds = list(seeds)
   results = {"task": getattr(task, "id", task), "mode": mode, "policy": policy_dir, "L_map": None, "seeds": {}}
   if mode == "primitive":
     results["subtask"] = subtask
+  if start_subtask is not None:
+    results["start_subtask"] = start_subtask
   for seed in seeds:
-    senv = make_scheduler_env(task, policy_dir, episodes, device, seed, interval)
+    try:
+      senv = make_scheduler_env(task, policy_dir, episodes, device, seed, interval, start_subtask=start_subtask)
+    except ValueError as err:  # a run without that sub-task's primitive
+      raise EvaluationError(str(err)) from None
     e = senv.env
     if mode == "primitive":
       ks = [k for k, pr in enumerate(senv.primitives) if pr.subtask == subtask]

@@ -168,12 +168,13 @@ def load_primitives(run_dir: str, env: ReconfigEnv) -> list[Primitive]:
 
 # ---------------------------------------------------------------------------------- environment
 class SchedulerEnv(VecEnv):
-  """Macro steps of M control steps over a ReconfigEnv that starts at the map's start."""
+  """Macro steps of M control steps over a ReconfigEnv that starts at the map's start (or, for
+  evaluation, where its `subtask` starts)."""
 
   def __init__(self, env: ReconfigEnv, primitives: list[Primitive], interval: int | None = None,
                switch_penalty: float | None = None, initial: int = 0):
-    if env.subtask not in (None, 0):
-      raise ValueError("the scheduler runs the whole map: build its ReconfigEnv with subtask=None")
+    if env.curriculum is not None:
+      raise ValueError("the scheduler runs the task's map: build its ReconfigEnv without a terrain curriculum")
     self.env = env
     self.cfg = env.task
     self.device = env.device
@@ -298,10 +299,18 @@ def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_inte
 
 
 def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, seed: int = 0, interval=None,
-                       switch_penalty=None) -> SchedulerEnv:
+                       switch_penalty=None, start_subtask: int | None = None) -> SchedulerEnv:
   """A SchedulerEnv over the whole map of `task` (an id or TaskSpec) with the K primitives of
-  the run directory `primitives_dir` (subtask_<i>/model_*.pt), frozen."""
+  the run directory `primitives_dir` (subtask_<i>/model_*.pt), frozen. `start_subtask`: episodes
+  start where that sub-task starts, in its primitive's configuration (default: the map's start)."""
   from l2r_warp.env import make_env
 
-  env = make_env(task if isinstance(task, str) else task.id, num_envs, device=device, seed=seed, subtask=None)
-  return SchedulerEnv(env, load_primitives(primitives_dir, env), interval=interval, switch_penalty=switch_penalty)
+  env = make_env(task if isinstance(task, str) else task.id, num_envs, device=device, seed=seed, subtask=start_subtask)
+  prims = load_primitives(primitives_dir, env)
+  initial = 0
+  if start_subtask is not None:
+    ks = [k for k, pr in enumerate(prims) if pr.subtask == start_subtask]
+    if not ks:
+      raise ValueError(f"start_subtask {start_subtask}: no primitive of that sub-task in {primitives_dir}")
+    initial = ks[0]
+  return SchedulerEnv(env, prims, interval=interval, switch_penalty=switch_penalty, initial=initial)

@@ -3,6 +3,7 @@
 
   python scripts/evaluate.py --task car-leg-stairs --policy runs/car-leg-stairs/RUN --json eval.json
   python scripts/evaluate.py ... --mode primitive --subtask 1     # one primitive, no switching
+  python scripts/evaluate.py ... --mode primitive --subtask 1 --start-subtask 1   # ... from its sub-task's start
   python scripts/evaluate.py ... --mode heuristic                  # the rule-based scheduler
   python scripts/compare.py --task car-leg-stairs --policy RUN     # all of them, as a table
 
@@ -46,6 +47,9 @@ def main(argv=None) -> int:
   add_rollout_args(p)
   p.add_argument("--mode", choices=MODES, default="hierarchy")
   p.add_argument("--subtask", type=int, default=0, help="with --mode primitive")
+  p.add_argument("--start-subtask", type=int, default=None,
+                 help="start where this sub-task starts, in its primitive's configuration (default: the map's start), "
+                      "e.g. --mode primitive --subtask 1 --start-subtask 1: a primitive on its own sub-terrain")
   p.add_argument("--json", required=True)
   p.add_argument("--video", default=None, help="also render world 0's episode of the first seed to this .mp4 "
                  "(headless: OSMesa or EGL; needs the [render] extra)")
@@ -54,7 +58,7 @@ def main(argv=None) -> int:
   task = resolve_task(p, args)
   try:
     results = evaluate(task, args.policy, args.mode, args.subtask, args.episodes, args.seeds, args.device, args.interval,
-                       args.seconds, args.video, args.fps)
+                       args.seconds, args.video, args.fps, start_subtask=args.start_subtask)
   except EvaluationError as err:
     p.error(str(err))
   write_json(results, args.json)

@@ -158,6 +158,20 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
     if mode == "primitive":
       assert data["seeds"]["0"]["switches"] == [0, 0]
+  # a primitive evaluated from its own sub-task's start (the lane, 3 m before it): 1 decision of 0.12 s
+  # leaves it within 0.5 m of there; S still counts from the map's start
+  from l2r_warp.evaluation import EvaluationError, evaluate
+  from tasks import get_task
+
+  narrow = get_task("car-leg-narrow")
+  r = evaluate(narrow, str(rd), "primitive", subtask=1, episodes=2, seeds=[0], device="cpu", interval=3, seconds=0.12,
+               start_subtask=1)
+  x_lane = narrow.map.segment_starts()[1][0] - 3.0
+  S_lane = (x_lane - narrow.map.x_start) / r["L_map"]
+  assert r["start_subtask"] == 1 and r["seeds"]["0"]["switches"] == [0, 0]
+  assert all(abs(v - S_lane) < 0.5 / r["L_map"] for v in r["seeds"]["0"]["S"]), (r["seeds"]["0"]["S"], S_lane)
+  with pytest.raises(EvaluationError, match="start_subtask must be in"):
+    evaluate(narrow, str(rd), "primitive", episodes=2, device="cpu", start_subtask=2)
   # --compare ran scripts/compare.py: every policy of the run in one table, the hierarchy against the others
   c = json.loads((rd / "compare.json").read_text())
   names = ["hierarchy", "heuristic", "primitive 0 (plane)", "primitive 1 (lane)"]

@@ -30,7 +30,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
   at full height); S is still measured from the map's start."""
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, latest_checkpoint
-  from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env
+  from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
   if mode not in MODES:
     raise EvaluationError(f"mode must be one of {MODES}, got {mode!r}")
@@ -62,14 +62,14 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
       raise EvaluationError(str(err)) from None
     e = senv.env
     if mode == "primitive":
-      ks = [k for k, pr in enumerate(senv.primitives) if pr.subtask == subtask]
-      if not ks:
+      k = primitive_index(senv.primitives, subtask)
+      if k is None:
         raise EvaluationError(f"subtask {subtask}: no such primitive in {policy_dir} "
                               f"(it has {sorted(p.subtask for p in senv.primitives)})")
-      senv.initial = ks[0]
-      senv.current.fill_(ks[0])
+      senv.initial = k
+      senv.current.fill_(k)
       e.set_configuration(senv.masks[senv.current] > 0.5, senv.angles[senv.current])
-      act = lambda obs, k=ks[0]: torch.full((senv.num_envs, 1), float(k), device=e.sim.torch_device)  # noqa: E731
+      act = lambda obs, k=k: torch.full((senv.num_envs, 1), float(k), device=e.sim.torch_device)  # noqa: E731
     elif mode == "heuristic":
       act = HeuristicScheduler(senv)
     else:

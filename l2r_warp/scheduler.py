@@ -166,6 +166,11 @@ def load_primitives(run_dir: str, env: ReconfigEnv) -> list[Primitive]:
   return prims
 
 
+def primitive_index(primitives, subtask: int) -> int | None:
+  """Position among `primitives` of the one trained for `subtask` (None if the run has none)."""
+  return next((k for k, pr in enumerate(primitives) if pr.subtask == subtask), None)
+
+
 # ---------------------------------------------------------------------------------- environment
 class SchedulerEnv(VecEnv):
   """Macro steps of M control steps over a ReconfigEnv that starts at the map's start (or, for
@@ -309,8 +314,7 @@ def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, se
   prims = load_primitives(primitives_dir, env)
   initial = 0
   if start_subtask is not None:
-    ks = [k for k, pr in enumerate(prims) if pr.subtask == start_subtask]
-    if not ks:
+    initial = primitive_index(prims, start_subtask)
+    if initial is None:
       raise ValueError(f"start_subtask {start_subtask}: no primitive of that sub-task in {primitives_dir}")
-    initial = ks[0]
   return SchedulerEnv(env, prims, interval=interval, switch_penalty=switch_penalty, initial=initial)

@@ -27,7 +27,8 @@ def positive_float(v: str) -> float:
 
 
 def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations: int = 500):
-  p.add_argument("--task", default=None, help="task id (default: the registry's default task)")
+  p.add_argument("--task", default=None, help="task id, or a task file PATH.py[:NAME] (default: the registry's "
+                 "default task)")
   p.add_argument("--num-envs", type=positive, default=num_envs)
   p.add_argument("--device", default=None, help="default: cuda:0 when available, else cpu")
   p.add_argument("--max-iterations", type=positive, default=max_iterations)
@@ -44,12 +45,14 @@ def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations:
 
 def resolve_task(p: argparse.ArgumentParser, args):
   """Validates --task and --device; returns the TaskSpec."""
-  from tasks import DEFAULT_TASK, get_task, list_tasks
+  from tasks import DEFAULT_TASK, get_task
 
-  task_id = args.task or DEFAULT_TASK
-  if task_id not in list_tasks():
-    p.error(f"unknown task {task_id!r}; choose one of {list_tasks()}")
+  ref = args.task or DEFAULT_TASK
+  try:
+    task = get_task(ref)
+  except ValueError as err:
+    p.error(str(err))
   if args.device is not None and not (args.device == "cpu" or args.device.startswith("cuda")):
     p.error(f"--device must be cpu or cuda[:N], got {args.device!r}")
-  args.task = task_id
-  return get_task(task_id)
+  args.task = ref  # as given: subprocesses (--gpus) resolve it again
+  return task

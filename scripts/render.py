@@ -49,11 +49,12 @@ def main(argv=None) -> int:
 
   from l2r_warp.env import make_env
   from l2r_warp.viz import Recorder, robot_span
-  from tasks import get_task, list_tasks
+  from tasks import get_task
 
-  if args.task not in list_tasks():
-    parser.error(f"unknown task {args.task!r}; choose one of {list_tasks()}")
-  task = get_task(args.task)
+  try:
+    task = get_task(args.task)
+  except ValueError as err:
+    parser.error(str(err))
   if not 0 <= args.subtask < len(task.subtasks):
     parser.error(f"--subtask must be in [0, {len(task.subtasks)})")
   env = make_env(task, 1, device="cpu", subtask=args.subtask)

@@ -392,6 +392,7 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
 
 @pytest.mark.parametrize("args,msg", [
   (["--task", "nope"], "unknown task"),
+  (["--task", "nope.py"], "task file 'nope.py' does not exist"),
   (["--max-seconds", "0"], "positive"),
   (["--configuration", "random"], "invalid choice"),
   (["--stage-opt-start-steps", "0"], "positive integer"),

@@ -2,7 +2,11 @@
 and physical sanity of the domain experts' configurations."""
 
 import dataclasses
+import json
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -10,6 +14,7 @@ import torch
 from l2r_warp import make_env
 from tasks import get_task, list_tasks
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
        "wheel-fly-swim"]
 
@@ -22,6 +27,38 @@ def test_registry():
     make_env("car-leg-stairs", 1, device="cpu", subtask=5)
   with pytest.raises(ValueError, match="num_envs"):
     make_env("car-leg-stairs", 0, device="cpu")
+
+
+def test_a_task_file_of_ones_own(tmp_path):
+  """--task PATH.py[:NAME] takes a TaskSpec declared in a file outside the registry; it is known
+  by its id afterwards (list_tasks() stays the seven). The example frees the stairs walker's hip
+  roll and changes nothing else: a primitive trained on it (CLI, 2 worlds, 1 iteration) exports
+  a configuration with the rolls free and the steering and wheels locked."""
+  example = os.path.join(ROOT, "examples", "car_leg_stairs_roll_free.py")
+  t = get_task(example)
+  assert t.id == "car-leg-stairs-roll-free" and get_task(t.id) is t and get_task(example + ":TASK") is t
+  assert list_tasks() == ALL
+  base, mine = get_task("car-leg-stairs").subtasks[1].expert.locks, t.subtasks[1].expert.locks
+  assert set(base) - set(mine) == {f"{leg}_roll" for leg in ("fl", "fr", "rl", "rr")}
+  assert all(mine[k] == base[k] for k in mine) and t.subtasks[0] == get_task("car-leg-stairs").subtasks[0]
+  (tmp_path / "two.py").write_text("from tasks.car_leg import NARROW, STAIRS\n")
+  assert get_task(f"{tmp_path / 'two.py'}:STAIRS") is get_task("car-leg-stairs")  # a registered task by file
+  (tmp_path / "clash.py").write_text("import dataclasses\nfrom tasks.car_leg import STAIRS\n"
+                                     "TASK = dataclasses.replace(STAIRS, horizon=5.0)\n")
+  for ref, msg in [(str(tmp_path / "two.py"), "not exactly one TaskSpec; its TaskSpecs are \\['NARROW', 'STAIRS'\\]"),
+                   (f"{tmp_path / 'two.py'}:WALKER", "no TaskSpec named 'WALKER'"),
+                   (str(tmp_path / "clash.py"), "'car-leg-stairs' is already the id of another task"),
+                   (str(tmp_path / "missing.py"), "does not exist")]:
+    with pytest.raises(ValueError, match=msg):
+      get_task(ref)
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", example, "--subtask", "1",
+                        "--configuration", "expert", "--num-envs", "2", "--max-iterations", "1", "--num-steps-per-env",
+                        "2", "--small", "--device", "cpu", "--log-dir", str(tmp_path), "--run-name", "w"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=600)
+  assert res.returncode == 0, res.stderr[-2000:]
+  meta = json.loads((tmp_path / t.id / "w" / "subtask_1" / "onnx" / "primitive.json").read_text())
+  locked = {j for j, m in zip(meta["lockable_joints"], meta["deterministic_configuration"]["mask"]) if m}
+  assert locked == set(mine) == {f"{leg}_{j}" for leg in ("fl", "fr", "rl", "rr") for j in ("steer", "wheel")}
 
 
 @pytest.mark.parametrize("task_id", ALL)

@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scripts"))
     import compare
 
-    cmp = ["--task", task.id, "--policy", run_dir, "--episodes", str(args.eval_episodes), "--seeds",
+    cmp = ["--task", args.task, "--policy", run_dir, "--episodes", str(args.eval_episodes), "--seeds",
            *map(str, args.eval_seeds), "--json", os.path.join(run_dir, "compare.json"),
            "--markdown", os.path.join(run_dir, "compare.md")]
     if args.device:

@@ -27,7 +27,8 @@ def _torchrun(script: str, *args: str) -> str:
 
 def test_two_gloo_ranks_hold_identical_parameters(tmp_path):
   common = ["--task", "car-leg-narrow", "--num-envs", "8", "--max-iterations", "2", "--device", "cpu", "--small"]
-  out = _torchrun("primitive.py", *common, "--all-subtasks", "--log-dir", str(tmp_path), "--run-name", "d")
+  out = _torchrun("primitive.py", *common, "--all-subtasks", "--num-steps-per-env", "4", "--log-dir", str(tmp_path),
+                  "--run-name", "d")
   assert out.count("[primitive] rank 0: parameters identical on 2 ranks") == 2, out[-3000:]  # one per sub-task
   assert out.count("[primitive] rank 1: parameters identical on 2 ranks") == 2, out[-3000:]
   # logs and checkpoints on rank 0 only: one checkpoint, one export per sub-task

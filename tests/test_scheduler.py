@@ -130,7 +130,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
          "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
          "--log-dir", str(tmp_path), "--run-name", "p", "--compare", "--eval-episodes", "2", "--eval-seeds", "0",
-         "--eval-seconds", "1.2"]
+         "--eval-seconds", "0.36"]
   res = subprocess.run(run, capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
   rd = tmp_path / "car-leg-narrow" / "p"
@@ -141,7 +141,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   for mode in ("hierarchy", "heuristic", "primitive"):
     out = tmp_path / f"{mode}.json"
     ev = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow", "--policy", str(rd),
-          "--mode", mode, "--episodes", "2", "--seeds", "0", "1", "--seconds", "1.2", "--interval", "3", "--device", "cpu",
+          "--mode", mode, "--episodes", "2", "--seeds", "0", "1", "--seconds", "0.36", "--interval", "3", "--device", "cpu",
           "--json", str(out)]
     video = mode == "hierarchy" and ctypes.util.find_library("OSMesa") is not None
     if video:
@@ -149,10 +149,10 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     res = subprocess.run(ev, capture_output=True, text=True, env=env, timeout=900)
     assert res.returncode == 0, res.stderr[-2000:]
     data = json.loads(out.read_text())
-    if video:  # world 0's episode: 1.2 s at 25 fps = 30 frames (all of them, then the file)
+    if video:  # world 0's episode: 0.36 s (3 decisions of 3 steps of 0.04 s) at 25 fps = 9 frames, then the file
       import imageio.v2 as imageio
 
-      assert len(imageio.mimread(tmp_path / "hier.mp4")) == 30 and data["video"].endswith("hier.mp4")
+      assert len(imageio.mimread(tmp_path / "hier.mp4")) == 9 and data["video"].endswith("hier.mp4")
       assert not list(tmp_path.glob("*.tmp*"))
     assert data["mode"] == mode and set(data["seeds"]) == {"0", "1"}
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
@@ -175,7 +175,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   # --compare ran scripts/compare.py: every policy of the run in one table, the hierarchy against the others
   c = json.loads((rd / "compare.json").read_text())
   names = ["hierarchy", "heuristic", "primitive 0 (plane)", "primitive 1 (lane)"]
-  assert list(c["runs"]) == names and all(abs(r["horizon_s"] - 1.2) < 0.13 for r in c["runs"].values())
+  assert list(c["runs"]) == names and all(abs(r["horizon_s"] - 0.36) < 1e-6 for r in c["runs"].values())
   prim = {k: c["runs"][k]["median_S"] for k in names[2:]}
   assert c["best_primitive"] == max(prim, key=prim.get)
   assert c["hierarchy_beats"]["best_primitive"] == (c["runs"]["hierarchy"]["median_S"] > max(prim.values()))
@@ -211,7 +211,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert res.returncode == 0 and res.stdout.count("MiB") == 3, res.stdout + res.stderr[-2000:]  # 2 primitives, 1 scheduler
   assert "optimizer_state_dict" not in torch.load(tmp_path / "c" / "scheduler" / "model_0.pt", weights_only=False)
   res = subprocess.run([*ev[:ev.index("--policy") + 1], str(tmp_path / "c"), "--mode", "hierarchy", "--episodes", "2",
-                        "--seeds", "0", "--seconds", "1.2", "--interval", "3", "--device", "cpu",
+                        "--seeds", "0", "--seconds", "0.36", "--interval", "3", "--device", "cpu",
                         "--json", str(tmp_path / "c.json")], capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stderr[-2000:]
   assert len(json.loads((tmp_path / "c.json").read_text())["seeds"]["0"]["S"]) == 2

@@ -14,8 +14,7 @@ import dataclasses
 from l2r_warp.task import Configuration
 from tasks import car_leg
 
-WALKER = Configuration("walker-roll-free",
-                       {**car_leg._locks(steer=0.0), **{f"{leg}_wheel": 0.0 for leg in ("fl", "fr", "rl", "rr")}})
+WALKER = Configuration("walker-roll-free", {j: a for j, a in car_leg.WALKER.locks.items() if not j.endswith("_roll")})
 
 plane, stairs = car_leg.STAIRS.subtasks
 TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-roll-free",

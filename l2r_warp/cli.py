@@ -52,7 +52,8 @@ def resolve_task(p: argparse.ArgumentParser, args):
     task = get_task(ref)
   except ValueError as err:
     p.error(str(err))
-  if args.device is not None and not (args.device == "cpu" or args.device.startswith("cuda")):
-    p.error(f"--device must be cpu or cuda[:N], got {args.device!r}")
+  device = getattr(args, "device", None)  # a CLI without --device (render) has none to check
+  if device is not None and not (device == "cpu" or device.startswith("cuda")):
+    p.error(f"--device must be cpu or cuda[:N], got {device!r}")
   args.task = ref  # as given: subprocesses (--gpus) resolve it again
   return task

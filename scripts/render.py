@@ -49,12 +49,9 @@ def main(argv=None) -> int:
 
   from l2r_warp.env import make_env
   from l2r_warp.viz import Recorder, robot_span
-  from tasks import get_task
+  from l2r_warp.cli import resolve_task
 
-  try:
-    task = get_task(args.task)
-  except ValueError as err:
-    parser.error(str(err))
+  task = resolve_task(parser, args)
   if not 0 <= args.subtask < len(task.subtasks):
     parser.error(f"--subtask must be in [0, {len(task.subtasks)})")
   env = make_env(task, 1, device="cpu", subtask=args.subtask)

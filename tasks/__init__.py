@@ -1,8 +1,8 @@
 """Task registry: the paper's seven tasks, by id (`list_tasks()`, `get_task(id)`), and tasks
 declared in a file of one's own: `get_task("my_task.py")` (its `TASK`, or its one TaskSpec) or
 `get_task("my_task.py:NAME")`, known by its TaskSpec's id once loaded (`list_tasks()` stays
-the registered seven). Every CLI's
-`--task` takes either, e.g. `--task examples/car_leg_stairs_roll_free.py`."""
+the registered seven). Every CLI's `--task` takes either, e.g.
+`--task examples/car_leg_stairs_roll_free.py`."""
 
 import hashlib
 import importlib.util

@@ -27,7 +27,8 @@ def main(argv=None) -> int:
   p.add_argument("--run", required=True, help="run directory with subtask_<i>/ (and scheduler/)")
   p.add_argument("--subtask", type=int, default=None)
   p.add_argument("--hierarchy", action="store_true", help="also export the scheduler and the primitives' controls")
-  p.add_argument("--device", default="cpu")
+  p.add_argument("--device", default=None, help="where the 1-world env that reads the configuration runs "
+                 "(default: CUDA when available, else cpu)")
   args = p.parse_args(argv)
   task = resolve_task(p, args)
   subdirs = sorted(glob.glob(os.path.join(args.run, "subtask_*")))

@@ -47,6 +47,9 @@ def training_table(training: dict) -> str:
   for name, r in training.items():
     by_command.setdefault(r["command"], []).append(name)
   lines += ["", "Commands:", ""] + [f"- {', '.join(names)}: `{cmd}`" for cmd, names in by_command.items()]
+  for name, r in training.items():  # a run continued with --resume: what it continued, first to last
+    if r.get("prior_commands"):
+      lines.append(f"- {name} continued (`--resume`) the runs of " + ", then ".join(f"`{c}`" for c in r["prior_commands"]))
   return "\n".join(lines) + "\n"
 
 

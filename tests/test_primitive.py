@@ -278,8 +278,9 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
 
 def test_resume_continues_the_run(tmp_path):
   """--resume loads the latest checkpoint and goes on from the next iteration; run.json then
-  counts the iterations and env steps of both parts and sums their wall-clock. A compact copy
-  of the run (scripts/compact_checkpoint.py) holds the same primitive and resumes as well."""
+  counts the iterations and env steps of both parts (each at its own number of worlds: 4, then
+  2), sums their wall-clock and lists the first part's command. A compact copy of the run
+  (scripts/compact_checkpoint.py) holds the same primitive and resumes as well."""
   env = dict(os.environ, PYTHONPATH=ROOT)
   cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "4",
          "--num-steps-per-env", "4", "--max-iterations", "1", "--device", "cpu", "--small", "--log-dir", str(tmp_path),
@@ -289,14 +290,16 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   first = json.loads((out / "run.json").read_text())
   assert first["iterations"] == 1 and (out / "model_0.pt").exists()
-  res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=900)
+  two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
+  res = subprocess.run(two + ["--resume"], capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   assert "resuming from" in res.stdout and (out / "model_1.pt").exists()
   ckpt = torch.load(out / "model_1.pt", map_location="cpu", weights_only=False)
   assert ckpt["iter"] == 1
   both = json.loads((out / "run.json").read_text())
-  assert both["iterations"] == 2 and both["env_steps"] == 2 * 4 * 4
+  assert both["iterations"] == 2 and both["env_steps"] == 1 * 4 * 4 + 1 * 4 * 2 and both["num_envs"] == 2
   assert both["wall_clock_s"] > first["wall_clock_s"] and "--resume" in both["command"]
+  assert both["prior_commands"] == [first["command"]]
 
   # a compact copy (what a GPU machine that may be taken back can return): no optimizer state,
   # float16 weight matrices within float16 rounding of the originals, the same primitive
@@ -336,7 +339,9 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   third = torch.load(small / "model_2.pt", map_location="cpu", weights_only=False)
   assert third["iter"] == 2 and "optimizer_state_dict" in third and not third.get("compact")
-  assert json.loads((small / "run.json").read_text())["iterations"] == 3
+  third_info = json.loads((small / "run.json").read_text())
+  assert third_info["iterations"] == 3 and third_info["env_steps"] == 16 + 8 + 16
+  assert third_info["prior_commands"] == [first["command"], both["command"]]
 
 
 def test_train_primitive_stops_at_its_time_budget(tmp_path):

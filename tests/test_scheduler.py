@@ -272,3 +272,22 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
   choices, qpos = h.rollout(onnx_env, steps=6)
   assert np.array_equal(choices, np.stack(torch_choices))
   np.testing.assert_allclose(qpos, ref_env.env.sim.qpos.numpy(), atol=1e-3)
+
+
+def test_results_table_names_what_a_resumed_training_continued():
+  """compare.py's training table: one row per component with its card, worlds, iterations, env
+  steps and wall-clock; its commands, and for a --resume continuation the runs it continued, in
+  order (run.json's prior_commands)."""
+  sys.path.insert(0, os.path.join(ROOT, "scripts"))
+  from compare import training_table
+
+  first, second = "python train/primitive.py --task T --num-envs 8", "python train/primitive.py --task T --resume"
+  md = training_table({
+    "primitive 0": {"device": "NVIDIA H200", "num_envs": 4096, "iterations": 60, "env_steps": 5898240,
+                    "wall_clock_s": 324.0, "command": "python train/primitive.py --task T --subtask 0"},
+    "primitive 1": {"device": "NVIDIA H200", "num_envs": 4096, "iterations": 400, "env_steps": 39321600,
+                    "wall_clock_s": 1711.4, "command": "python train/primitive.py --task T --resume --num-envs 4096",
+                    "prior_commands": [first, second]}})
+  assert "| primitive 1 | NVIDIA H200 | 4096 | 400 | 39,321,600 | 1711 |" in md
+  assert f"- primitive 1 continued (`--resume`) the runs of `{first}`, then `{second}`" in md
+  assert "primitive 0 continued" not in md

@@ -1,21 +1,23 @@
-"""A task of one's own, declared in a file: car-leg-stairs with a walker whose hip roll is free.
+"""A task of one's own, declared in a file: car-leg-stairs with a walker whose hip roll is locked.
 
-The registered task's walker locks the hip roll at -30 deg, which leaves the knee (+-45 deg) as
-the only way to lift a foot: 0.49 m of travel against the 0.4 m riser. Here only the wheels and
-the steering are locked, so each leg steps with three joints (pitch, roll, knee). Everything
-else (robot, map, curriculum, horizon, PPO parameters) is the registered task's.
+The registered task's walker locks only the wheels and the steering, so each leg steps with
+three joints (pitch, roll, knee). This one also locks the hip roll at -30 deg (legs angled down),
+as the first registered walker did. The knee (+-45 deg) is then the only way to lift a foot:
+0.49 m of travel against the 0.4 m riser. Everything else (robot, map, curriculum, horizon, PPO
+parameters) is the registered task's.
 
-  python train/primitive.py --task examples/car_leg_stairs_roll_free.py --subtask 1 --configuration expert
-  python scripts/evaluate.py --task examples/car_leg_stairs_roll_free.py --policy RUN --mode primitive --subtask 1
+  python train/primitive.py --task examples/car_leg_stairs_roll_locked.py --subtask 1 --configuration expert
+  python scripts/evaluate.py --task examples/car_leg_stairs_roll_locked.py --policy RUN --mode primitive --subtask 1
 """
 
 import dataclasses
 
+from l2r_warp.robot import deg
 from l2r_warp.task import Configuration
 from tasks import car_leg
 
-WALKER = Configuration("walker-roll-free", {j: a for j, a in car_leg.WALKER.locks.items() if not j.endswith("_roll")})
+WALKER = Configuration("walker-roll-locked", {**car_leg.WALKER.locks, **car_leg._locks(roll=deg(-30))})
 
 plane, stairs = car_leg.STAIRS.subtasks
-TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-roll-free",
+TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-roll-locked",
                            subtasks=[plane, dataclasses.replace(stairs, expert=WALKER)])

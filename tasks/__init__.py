@@ -2,7 +2,7 @@
 declared in a file of one's own: `get_task("my_task.py")` (its `TASK`, or its one TaskSpec) or
 `get_task("my_task.py:NAME")`, known by its TaskSpec's id once loaded (`list_tasks()` stays
 the registered seven). Every CLI's `--task` takes either, e.g.
-`--task examples/car_leg_stairs_roll_free.py`."""
+`--task examples/car_leg_stairs_roll_locked.py`."""
 
 import hashlib
 import importlib.util

@@ -51,8 +51,12 @@ def _locks(**angles) -> dict:
 
 # car: limbs rigid and straight, wheels driven
 CAR = Configuration("car", _locks(pitch=0.0, roll=0.0, knee=0.0, steer=0.0))
-# walker: wheels locked, legs bent down (roll down, knee further down), hips pitch free to step
-WALKER = Configuration("walker", {**_locks(roll=deg(-30), steer=0.0), **{f"{l}_wheel": 0.0 for l in ("fl", "fr", "rl", "rr")}})
+# walker: wheels and steering locked, each leg steps with pitch, roll and knee (12 joints). The
+# first registered walker also locked the roll at -30 deg; the knee alone then lifts a wheel
+# 0.49 m against the 0.4 m riser, and on the GPU (RESULTS.md, 2026-12-15) it never got past the
+# first riser at full height, where the roll-free one did (examples/car_leg_stairs_roll_locked.py
+# keeps the other one as a task file)
+WALKER = Configuration("walker", {**_locks(steer=0.0), **{f"{l}_wheel": 0.0 for l in ("fl", "fr", "rl", "rr")}})
 # narrow lane: legs folded up under the torso (roll and knee), wheels driven
 FOLDED = Configuration("folded-car", _locks(pitch=0.0, roll=deg(-75), knee=deg(75), steer=0.0))
 

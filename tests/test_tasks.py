@@ -17,6 +17,7 @@ from tasks import get_task, list_tasks
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
        "wheel-fly-swim"]
+ROLL_LOCKED = os.path.join(ROOT, "examples", "car_leg_stairs_roll_locked.py")  # a task file of one's own
 
 
 def test_registry():
@@ -31,16 +32,16 @@ def test_registry():
 
 def test_a_task_file_of_ones_own(tmp_path):
   """--task PATH.py[:NAME] takes a TaskSpec declared in a file outside the registry; it is known
-  by its id afterwards (list_tasks() stays the seven). The example frees the stairs walker's hip
-  roll and changes nothing else: a primitive trained on it (CLI, 2 worlds, 1 iteration) exports
-  a configuration with the rolls free and the steering and wheels locked."""
-  example = os.path.join(ROOT, "examples", "car_leg_stairs_roll_free.py")
-  t = get_task(example)
-  assert t.id == "car-leg-stairs-roll-free" and get_task(t.id) is t and get_task(example + ":TASK") is t
+  by its id afterwards (list_tasks() stays the seven). The example also locks the stairs walker's
+  hip roll (at -30 deg, legs down) and changes nothing else: a primitive trained on it (CLI, 2
+  worlds, 1 iteration) exports a configuration with the rolls, steering and wheels locked."""
+  t = get_task(ROLL_LOCKED)
+  assert t.id == "car-leg-stairs-roll-locked" and get_task(t.id) is t and get_task(ROLL_LOCKED + ":TASK") is t
   assert list_tasks() == ALL
   base, mine = get_task("car-leg-stairs").subtasks[1].expert.locks, t.subtasks[1].expert.locks
-  assert set(base) - set(mine) == {f"{leg}_roll" for leg in ("fl", "fr", "rl", "rr")}
-  assert all(mine[k] == base[k] for k in mine) and t.subtasks[0] == get_task("car-leg-stairs").subtasks[0]
+  rolls = {f"{leg}_roll": math.radians(-30 if leg.endswith("l") else 30) for leg in ("fl", "fr", "rl", "rr")}
+  assert set(mine) - set(base) == set(rolls) and all(mine[k] == pytest.approx(a) for k, a in rolls.items())
+  assert all(mine[k] == base[k] for k in base) and t.subtasks[0] == get_task("car-leg-stairs").subtasks[0]
   (tmp_path / "two.py").write_text("from tasks.car_leg import NARROW, STAIRS\n")
   assert get_task(f"{tmp_path / 'two.py'}:STAIRS") is get_task("car-leg-stairs")  # a registered task by file
   (tmp_path / "clash.py").write_text("import dataclasses\nfrom tasks.car_leg import STAIRS\n"
@@ -51,14 +52,14 @@ def test_a_task_file_of_ones_own(tmp_path):
                    (str(tmp_path / "missing.py"), "does not exist")]:
     with pytest.raises(ValueError, match=msg):
       get_task(ref)
-  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", example, "--subtask", "1",
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", ROLL_LOCKED, "--subtask", "1",
                         "--configuration", "expert", "--num-envs", "2", "--max-iterations", "1", "--num-steps-per-env",
                         "2", "--small", "--device", "cpu", "--log-dir", str(tmp_path), "--run-name", "w"],
                        capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=600)
   assert res.returncode == 0, res.stderr[-2000:]
   meta = json.loads((tmp_path / t.id / "w" / "subtask_1" / "onnx" / "primitive.json").read_text())
   locked = {j for j, m in zip(meta["lockable_joints"], meta["deterministic_configuration"]["mask"]) if m}
-  assert locked == set(mine) == {f"{leg}_{j}" for leg in ("fl", "fr", "rl", "rr") for j in ("steer", "wheel")}
+  assert locked == set(mine) == {f"{leg}_{j}" for leg in ("fl", "fr", "rl", "rr") for j in ("roll", "steer", "wheel")}
 
 
 @pytest.mark.parametrize("task_id", ALL)
@@ -150,10 +151,11 @@ def test_car_configuration_drives_forward():
 
 
 def test_legged_configuration_stands():
-  """Car-leg's walker (wheels locked, legs angled 30 deg down) stands: its locked legs lift
-  the base above the height it starts at (tires on the ground, legs flat), and over the next
-  1.6 s without command it stays there (within 10%) and level (tilt < 10 deg)."""
-  env, a = _expert("car-leg-stairs", 1, lambda n: 0.0)
+  """Car-leg's locked-leg walker (the example task file's: wheels locked, legs rolled 30 deg
+  down) stands: its locked legs lift the base above the height it starts at (tires on the
+  ground, legs flat), and over the next 1.6 s without command it stays there (within 10%) and
+  level (tilt < 10 deg)."""
+  env, a = _expert(ROLL_LOCKED, 1, lambda n: 0.0)
 
   def height():
     q = env.sim.qpos[0]
@@ -175,9 +177,10 @@ def test_legged_configuration_stands():
 
 def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
   """The stairs primitive's curriculum, two worlds at relief scales 0.25 and 1. The 5th stair's
-  box top is at 5 * 0.4 * s (0.5 m, 2 m); the walker set down on the landing (12 m up at scale 1)
-  stands 12 * (1 - 0.25) = 9 m higher in the second world (within 2 cm) after 1.2 s, at the same
-  height above its observed ground in both; the observed stairs are scaled by s exactly."""
+  box top is at 5 * 0.4 * s (0.5 m, 2 m); the locked-leg walker (the example's) set down on the
+  landing (12 m up at scale 1) stands 12 * (1 - 0.25) = 9 m higher in the second world (within
+  2 cm) after 1.2 s, at the same height above its observed ground in both; the observed stairs
+  are scaled by s exactly."""
   from l2r_warp.task import TerrainCurriculum
 
   env = make_env("car-leg-stairs", 2, device="cpu", subtask=1, curriculum=True)
@@ -197,7 +200,8 @@ def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
   assert g[0].tolist() == pytest.approx((0.25 * g[1]).tolist(), abs=1e-5)
   assert g[1, -1].item() == pytest.approx(12.0, abs=1e-5)
 
-  env.set_expert_configuration(1)
+  mask, angles = env.configuration_tensors(get_task(ROLL_LOCKED).subtasks[1].expert)  # legs locked: it stands unpowered
+  env.set_configuration(mask.expand(2, -1), angles.expand(2, -1))
   x = torch.full((2,), x_stairs + 25.0)
   qpos = env._qpos0.expand(2, -1).clone()
   qpos[:, 0], qpos[:, 2] = x, env.ground(x) + env.task.robot.start_height

@@ -16,7 +16,9 @@ from l2r_warp.robot import deg
 from l2r_warp.task import Configuration
 from tasks import car_leg
 
-WALKER = Configuration("walker-roll-locked", {**car_leg.WALKER.locks, **car_leg._locks(roll=deg(-30))})
+# roll about +x: -30 deg on the left legs (+y) and +30 deg on the right ones both angle the leg down
+ROLLS = {f"{leg}_roll": deg(-30) if leg.endswith("l") else deg(30) for leg in ("fl", "fr", "rl", "rr")}
+WALKER = Configuration("walker-roll-locked", {**car_leg.WALKER.locks, **ROLLS})
 
 plane, stairs = car_leg.STAIRS.subtasks
 TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-roll-locked",

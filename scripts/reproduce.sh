@@ -14,7 +14,9 @@
 # CPU smoke run), PRIM_EXTRA (flags for the primitives only, e.g. "--configuration expert"), SCHED_EXTRA
 # (flags for the schedulers only, e.g. "--num-envs 1024 --num-steps-per-env 8": later flags win),
 # PRIM_ITERATIONS (iteration caps by sub-task index, e.g. "60": sub-task 0 of every task stops after
-# 60 iterations and leaves the card to the others; "-" or a missing entry: MAX_ITERATIONS),
+# 60 iterations and leaves the card to the others; "-" or a missing entry: MAX_ITERATIONS; "0": not
+# trained, its checkpoint must already be in $OUT_DIR/runs/<task>/pipeline/subtask_<i>/, e.g. to go
+# on from an earlier run with PRIM_EXTRA="... --resume" for the others), PRIM_SAVE_INTERVAL (100),
 # BENCH_TASKS (default: every registered task), BUDGET_SECONDS (a whole-run budget: PRIM_SECONDS
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
@@ -23,7 +25,7 @@ set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 read -r -a PRIM_ITERS <<< "${PRIM_ITERATIONS:-}"
 for n in "${PRIM_ITERS[@]}"; do
-  [[ "$n" == "-" || "$n" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_ITERATIONS entries must be positive integers or -, got '$n'" >&2; exit 2; }
+  [[ "$n" == "-" || "$n" =~ ^(0|[1-9][0-9]*)$ ]] || { echo "[reproduce] PRIM_ITERATIONS entries must be integers >= 0 or -, got '$n'" >&2; exit 2; }
 done
 # an environment that already has the stack (e.g. a GPU machine without network, PYTHONPATH set) is used as is
 if ! python -c "import torch, warp, mujoco_warp, rsl_rl, l2r_warp" 2>/dev/null; then
@@ -45,6 +47,17 @@ BENCH_TASKS=${BENCH_TASKS:-}
 BUDGET_SECONDS=${BUDGET_SECONDS:-}
 EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
+PRIM_SAVE_INTERVAL=${PRIM_SAVE_INTERVAL:-100}
+[[ "$PRIM_SAVE_INTERVAL" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_SAVE_INTERVAL must be a positive integer, got '$PRIM_SAVE_INTERVAL'" >&2; exit 2; }
+for t in $TASKS; do  # a sub-task that is not trained (PRIM_ITERATIONS entry 0) needs its checkpoint now, not after the benches
+  K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
+  for ((i = 0; i < K; i++)); do
+    if [[ "${PRIM_ITERS[$i]:--}" == 0 ]] && ! ls "$OUT_DIR/runs/$t/pipeline/subtask_$i"/model_*.pt > /dev/null 2>&1; then
+      echo "[reproduce] PRIM_ITERATIONS entry $i is 0 (not trained) but $OUT_DIR/runs/$t/pipeline/subtask_$i/ has no model_*.pt checkpoint" >&2
+      exit 2
+    fi
+  done
+done
 T0=$(date +%s)
 mkdir -p "$OUT_DIR/logs"
 CARD=$(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")')
@@ -73,9 +86,10 @@ for t in $TASKS; do
   K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
   for ((i = 0; i < K; i++)); do
     its=${PRIM_ITERS[$i]:--}
+    [[ "$its" == 0 ]] && { echo "[reproduce] $t sub-task $i: not trained (PRIM_ITERATIONS), its checkpoint is kept"; continue; }
     [[ "$its" == "-" ]] && its=$MAX_ITERATIONS
     python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$its" \
-      --max-seconds "$PRIM_SECONDS" --save-interval 100 "${common[@]}" $PRIM_EXTRA > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
+      --max-seconds "$PRIM_SECONDS" --save-interval "$PRIM_SAVE_INTERVAL" "${common[@]}" $PRIM_EXTRA > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
     pids+=($!)
   done
 done

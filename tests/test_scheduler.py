@@ -291,3 +291,21 @@ def test_results_table_names_what_a_resumed_training_continued():
   assert "| primitive 1 | NVIDIA H200 | 4096 | 400 | 39,321,600 | 1711 |" in md
   assert f"- primitive 1 continued (`--resume`) the runs of `{first}`, then `{second}`" in md
   assert "primitive 0 continued" not in md
+
+
+def test_reproduce_rejects_bad_settings_before_any_training(tmp_path):
+  """scripts/reproduce.sh checks its settings before the benches and trainings: a PRIM_ITERATIONS
+  entry that is not an integer >= 0 or -, a PRIM_SAVE_INTERVAL that is not positive, and a
+  sub-task left untrained (entry 0) whose checkpoint is not in the run directory yet. Each gets
+  exit status 2 and a message naming the value; nothing is trained."""
+  env = dict(os.environ, PYTHONPATH=os.path.abspath(ROOT), PATH=os.path.dirname(sys.executable) + os.pathsep
+             + os.environ.get("PATH", ""), TASKS="car-leg-stairs", BENCH="0", OUT_DIR=str(tmp_path / "out"))
+  script = os.path.join(ROOT, "scripts", "reproduce.sh")
+  for extra, msg in [({"PRIM_ITERATIONS": "60 x"}, "PRIM_ITERATIONS entries must be integers >= 0 or -, got 'x'"),
+                     ({"PRIM_SAVE_INTERVAL": "0"}, "PRIM_SAVE_INTERVAL must be a positive integer, got '0'"),
+                     ({"PRIM_ITERATIONS": "0 -"}, "PRIM_ITERATIONS entry 0 is 0 (not trained) but "
+                      f"{tmp_path / 'out'}/runs/car-leg-stairs/pipeline/subtask_0/ has no model_"),
+                     ]:
+    res = subprocess.run(["bash", script], capture_output=True, text=True, env={**env, **extra}, timeout=300)
+    assert res.returncode == 2 and msg in res.stderr, (extra, res.stdout[-1000:], res.stderr[-1000:])
+    assert not (tmp_path / "out" / "logs").exists()

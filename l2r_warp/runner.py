@@ -90,16 +90,21 @@ WEIGHTS_ONLY = {"actor": True, "critic": True, "optimizer": False, "iteration": 
 COMPACT_MIN_NUMEL = 65536  # tensors this large (the MLPs' weight matrices) are stored in float16
 
 
-def compact_checkpoint(src: str, dst: str) -> str:
+def compact_checkpoint(src: str, dst: str, copy_compact: bool = False) -> str:
   """A checkpoint small enough to carry off a machine that may be taken back (a Tab. 5
   primitive with Adam state is ~80 MB; this is ~13 MB): the optimizer states are dropped and
   every floating tensor of COMPACT_MIN_NUMEL elements or more is stored as float16 (biases,
   observation normalisers and stds stay float32). It loads like the original (train/scheduler.py
   --primitives, scripts/evaluate.py, export) and `--resume` continues from it with fresh
-  optimizers. Atomic, like every checkpoint here."""
+  optimizers. Atomic, like every checkpoint here. A checkpoint that is compact already is an
+  error, or with `copy_compact` copied as it is (a run continued from compact checkpoints)."""
   ckpt = torch.load(src, map_location="cpu", weights_only=False)
   if ckpt.get("compact"):
-    raise ValueError(f"{src} is already a compact checkpoint")
+    if not copy_compact:
+      raise ValueError(f"{src} is already a compact checkpoint")
+    os.makedirs(os.path.dirname(os.path.abspath(dst)), exist_ok=True)
+    atomic_torch_save(ckpt, dst)
+    return dst
 
   def shrink(v):
     if isinstance(v, dict):

@@ -9,7 +9,8 @@ elsewhere.
 Every directory under RUN holding model_<it>.pt (subtask_<i>/, scheduler/) gets its latest
 checkpoint written to the same place under OUT. OUT is then a run directory like RUN:
 train/scheduler.py --primitives OUT, scripts/evaluate.py --policy OUT, scripts/export_onnx.py
---run OUT, and train/primitive.py --resume (fresh optimizers) all take it.
+--run OUT, and train/primitive.py --resume (fresh optimizers) all take it. A latest checkpoint
+that is compact already (a sub-task kept from an earlier carried run) is copied as it is.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def compact_run(run: str, out: str) -> list[str]:
     if ckpt is None:
       continue
     dst_dir = os.path.join(out, os.path.relpath(d, run))
-    written.append(compact_checkpoint(ckpt, os.path.join(dst_dir, os.path.basename(ckpt))))
+    written.append(compact_checkpoint(ckpt, os.path.join(dst_dir, os.path.basename(ckpt)), copy_compact=True))
     for extra in ("run.json", "design.jsonl"):
       if os.path.exists(os.path.join(d, extra)):
         shutil.copyfile(os.path.join(d, extra), os.path.join(dst_dir, extra))

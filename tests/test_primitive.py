@@ -333,6 +333,14 @@ def test_resume_continues_the_run(tmp_path):
   a, b = orig.control(obs), back.control(obs)
   assert torch.allclose(a, b, atol=2e-2) and not torch.allclose(a, torch.zeros_like(a), atol=2e-2)
   assert torch.allclose(orig.angles, back.angles, atol=2e-2)  # (the mask is p > 0.5 of a barely trained tail: not compared)
+  # a run whose latest checkpoint is compact already (carried, not trained since) compacts again as a copy
+  again = tmp_path / "again"
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "compact_checkpoint.py"),
+                        str(carry / "car-leg-stairs" / "r"), str(again)], capture_output=True, text=True, env=env, timeout=300)
+  assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+  copied = torch.load(again / "subtask_0" / "model_1.pt", map_location="cpu", weights_only=False)
+  assert copied["compact"] == comp["compact"] and all(torch.equal(copied["actor_state_dict"][k], v)
+                                                      for k, v in comp["actor_state_dict"].items())
   # --resume from the compact copy: fresh optimizers (saved again), the next iteration, run.json counting on
   res = subprocess.run([*cmd[:-6], "--log-dir", str(carry), "--run-name", "r", "--save-interval", "1", "--resume"],
                        capture_output=True, text=True, env=env, timeout=900)

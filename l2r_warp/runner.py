@@ -167,8 +167,7 @@ class AtomicRunner(OnPolicyRunner):
 
   time_budget_s: float | None = None
   _learn_t0: float | None = None
-  _prior_wall_clock_s: float = 0.0
-  _prior = None  # (iterations, env steps, commands) of the runs a --resume continues
+  _prior = None  # (iterations, env steps, wall-clock, commands) of the runs a --resume continues
 
   def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
     self._learn_t0 = time.monotonic()
@@ -240,13 +239,13 @@ class AtomicRunner(OnPolicyRunner):
     listed in `prior_commands`; env steps count each part at its own number of worlds)."""
     this = time.monotonic() - self._learn_t0 if self._learn_t0 is not None else 0.0
     iters = self.current_learning_iteration + 1
-    prior_iters, prior_steps, prior_cmds = self._prior or (0, 0, [])
+    prior_iters, prior_steps, prior_wall, prior_cmds = self._prior or (0, 0, 0.0, [])
     info = {
       "command": shlex.join(["python", *sys.argv]), "device": _card(self.device), "versions": _versions(),
       "num_envs": self.env.num_envs * self.gpu_world_size, "gpus": self.gpu_world_size, "iterations": iters,
       "env_steps": prior_steps + (iters - prior_iters) * self.cfg["num_steps_per_env"] * self.env.num_envs
       * self.gpu_world_size,
-      "wall_clock_s": round(self._prior_wall_clock_s + this, 1),
+      "wall_clock_s": round(prior_wall + this, 1),
       "time_budget_s": self.time_budget_s,
     }
     if prior_cmds:
@@ -265,9 +264,8 @@ class AtomicRunner(OnPolicyRunner):
     if os.path.exists(info):
       with open(info) as f:
         prior = json.load(f)
-      self._prior_wall_clock_s = float(prior.get("wall_clock_s", 0.0))
       self._prior = (self.current_learning_iteration, int(prior.get("env_steps", 0)),
-                     [*prior.get("prior_commands", []), prior.get("command", "?")])
+                     float(prior.get("wall_clock_s", 0.0)), [*prior.get("prior_commands", []), prior.get("command", "?")])
     return path
 
 

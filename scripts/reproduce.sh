@@ -49,9 +49,10 @@ EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 PRIM_SAVE_INTERVAL=${PRIM_SAVE_INTERVAL:-100}
 [[ "$PRIM_SAVE_INTERVAL" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_SAVE_INTERVAL must be a positive integer, got '$PRIM_SAVE_INTERVAL'" >&2; exit 2; }
+declare -A NSUB  # sub-tasks per task, read once
 for t in $TASKS; do  # a sub-task that is not trained (PRIM_ITERATIONS entry 0) needs its checkpoint now, not after the benches
-  K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
-  for ((i = 0; i < K; i++)); do
+  NSUB[$t]=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
+  for ((i = 0; i < NSUB[$t]; i++)); do
     if [[ "${PRIM_ITERS[$i]:--}" == 0 ]] && ! ls "$OUT_DIR/runs/$t/pipeline/subtask_$i"/model_*.pt > /dev/null 2>&1; then
       echo "[reproduce] PRIM_ITERATIONS entry $i is 0 (not trained) but $OUT_DIR/runs/$t/pipeline/subtask_$i/ has no model_*.pt checkpoint" >&2
       exit 2
@@ -83,8 +84,7 @@ fi
 common=(--num-envs "$NUM_ENVS" --log-dir "$OUT_DIR/runs" --run-name pipeline $EXTRA)
 pids=()
 for t in $TASKS; do
-  K=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
-  for ((i = 0; i < K; i++)); do
+  for ((i = 0; i < NSUB[$t]; i++)); do
     its=${PRIM_ITERS[$i]:--}
     [[ "$its" == 0 ]] && { echo "[reproduce] $t sub-task $i: not trained (PRIM_ITERATIONS), its checkpoint is kept"; continue; }
     [[ "$its" == "-" ]] && its=$MAX_ITERATIONS

@@ -208,6 +208,25 @@ class ReconfigEnv(VecEnv):
     """Each world's relief scale (None without a curriculum)."""
     return self._scale
 
+  def restore_terrain_scale(self, saved) -> None:
+    """Puts the curriculum back where a checkpoint left it (`--resume`): `saved` holds the relief
+    scales of the run that wrote it, one per world of that run. The same number of worlds takes
+    them as they are; another number draws each world's scale from them (with replacement), so
+    the levels keep their distribution. Every world then restarts on its relief."""
+    if self._scale is None:
+      raise ValueError(f"task {self.task.id}: restore_terrain_scale needs an env built with curriculum=True")
+    s = torch.as_tensor(saved, dtype=torch.float32).flatten().to(self._scale.device)
+    c = self.curriculum
+    if s.numel() == 0 or not torch.isfinite(s).all() or (s < c.min_scale - 1e-6).any() or (s > 1.0 + 1e-6).any():
+      raise ValueError(f"task {self.task.id}: the saved terrain scales ({s.numel()} values, "
+                       f"{s.min().item() if s.numel() else 'none'} to {s.max().item() if s.numel() else 'none'}) "
+                       f"must be at least one finite value, each in [{c.min_scale}, 1]")
+    if s.numel() != self.num_envs:
+      s = s[torch.randint(s.numel(), (self.num_envs,), generator=self.gen, device=s.device)]
+    self._scale.copy_(s.clamp(c.min_scale, 1.0))
+    self._apply_relief(torch.ones(self.num_envs, dtype=torch.bool, device=self._scale.device))
+    self.reset()
+
   # ------------------------------------------------------------------ resets
   def reset(self):
     self.reset_idx(torch.arange(self.num_envs, device=self.sim.torch_device))

@@ -258,8 +258,11 @@ class AtomicRunner(OnPolicyRunner):
       raise FileNotFoundError(f"--resume: no model_*.pt checkpoint in {run_dir}")
     compact = torch.load(path, map_location="cpu", weights_only=False).get("compact")
     # a compact checkpoint has no optimizer state: the optimizers start afresh
-    self.load(path, load_cfg=WEIGHTS_ONLY if compact else None)
+    infos = self.load(path, load_cfg=WEIGHTS_ONLY if compact else None) or {}
     self.current_learning_iteration += 1
+    scale = infos.get("terrain_scale")
+    if scale is not None and getattr(self.env, "terrain_scale", None) is not None:
+      self.env.restore_terrain_scale(scale)  # the curriculum goes on from its levels, not from its start
     info = os.path.join(run_dir, "run.json")
     if os.path.exists(info):
       with open(info) as f:
@@ -280,11 +283,14 @@ class PrimitiveRunner(AtomicRunner):
     super().learn(num_learning_iterations, init_at_random_ep_len)
 
   def save(self, path: str, infos: dict | None = None) -> None:
-    super().save(path, infos)
+    scale = getattr(self.env, "terrain_scale", None)  # the curriculum's levels, for --resume
+    scale = None if scale is None else scale.detach().to("cpu", torch.float32).clone()
+    super().save(path, {**({"terrain_scale": scale} if scale is not None else {}), **(infos or {})})
     from l2r_warp.primitive import design_summary
 
     row = {"iteration": self.current_learning_iteration, "env_steps": self.alg.env_steps,
            "mean_S_last_episode": round(float(self.env.last_episode_S.mean()), 5),
+           **({"mean_terrain_scale": round(float(scale.float().mean()), 4)} if scale is not None else {}),
            **design_summary(self.alg, self.alg.pending["o_t"], self.env.sim.lockable)}
     with open(os.path.join(os.path.dirname(path), "design.jsonl"), "a") as f:
       f.write(json.dumps(row) + "\n")

@@ -276,6 +276,36 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
   assert len(meta["deterministic_configuration"]["mask"]) == J
 
 
+def test_resume_goes_on_from_the_curriculum_levels(tmp_path):
+  """A primitive's checkpoint keeps each world's terrain-curriculum level (design.jsonl their
+  mean), and --resume puts them back: the same number of worlds as they were saved, another
+  number drawn from them. Without this a resumed walker restarts at U(0, start)."""
+  from l2r_warp.env import make_env
+  from l2r_warp.runner import PrimitiveRunner, latest_checkpoint, primitive_train_cfg
+
+  def runner(n, seed):
+    env = make_env("car-leg-stairs", n, device="cpu", seed=seed, subtask=1, curriculum=True)
+    cfg = primitive_train_cfg(env.task, control_hidden=(32, 32), design_hidden=(32, 32), num_steps_per_env=2,
+                              save_interval=1)
+    return env, PrimitiveRunner(env, cfg, log_dir=str(tmp_path), device=env.sim.device)
+
+  env, first = runner(2, 0)
+  env.restore_terrain_scale(torch.tensor([0.8, 0.9]))  # levels well above the start's U(0, 0.5)
+  first.learn(1)
+  saved = env.terrain_scale.clone()
+  ckpt = torch.load(latest_checkpoint(str(tmp_path)), map_location="cpu", weights_only=False)
+  assert torch.equal(ckpt["infos"]["terrain_scale"], saved) and (saved >= 0.7 - 1e-6).all()
+  row = json.loads((tmp_path / "design.jsonl").read_text().splitlines()[-1])
+  assert row["mean_terrain_scale"] == pytest.approx(float(saved.mean()), abs=1e-4)
+  env2, again = runner(2, 5)
+  assert not torch.equal(env2.terrain_scale, saved)
+  again.resume(str(tmp_path))
+  assert torch.equal(env2.terrain_scale, saved)
+  env3, more = runner(5, 6)
+  more.resume(str(tmp_path))
+  assert all(any(abs(v - w) < 1e-6 for w in saved.tolist()) for v in env3.terrain_scale.tolist())
+
+
 def test_resume_continues_the_run(tmp_path):
   """--resume loads the latest checkpoint and goes on from the next iteration; run.json then
   counts the iterations and env steps of both parts (each at its own number of worlds: 4, then

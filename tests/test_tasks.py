@@ -187,8 +187,12 @@ def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
   sim, c = env.sim, env.curriculum
   assert c is not None and (env.terrain_scale >= c.min_scale).all() and (env.terrain_scale <= c.start).all()
   assert make_env("car-leg-stairs", 1, device="cpu", subtask=1).terrain_scale is None  # off unless asked
-  env.terrain_scale.copy_(torch.tensor([0.25, 1.0]))
-  env._apply_relief(torch.ones(2, dtype=torch.bool))
+  env.restore_terrain_scale(torch.tensor([0.7, 0.7, 0.7]))  # a checkpoint of 3 worlds: each draws from them
+  assert env.terrain_scale.tolist() == pytest.approx([0.7, 0.7])
+  for bad in ([], [0.5, 1.2], [float("nan")], [-0.1]):
+    with pytest.raises(ValueError, match=r"saved terrain scales .* each in \[0.0, 1\]"):
+      env.restore_terrain_scale(torch.tensor(bad))
+  env.restore_terrain_scale(torch.tensor([0.25, 1.0]))  # as many as there are worlds: as they are
   x_stairs = env.task.map.segment_starts()[1][0]
   fifth = [g for g in range(sim.mjm.ngeom) if abs(sim.mjm.geom_pos[g, 0] - (x_stairs + 2.25)) < 1e-6
            and sim.mjm.geom(g).name.startswith("floor/")]

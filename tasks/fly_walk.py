@@ -73,6 +73,10 @@ WALKER = Configuration("walker", {k: v for k, v in _blades([0.0, deg(40), deg(40
 
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=(1.225, 1.5e-5), njmax=192)
 OBS = ObsParams(spacing=1.0, count=25, behind=5.0, clip=10.0)
+# the source environments' episodes: 1,000 control steps of 0.04 s. (20 s, the span of the paper's
+# figure frames, asked the walker for 2.5 m/s to get out of the 50 m tunnel before the drone had
+# anything to do, so no schedule could beat the tunnel walker alone.)
+HORIZON = 40.0
 
 MOUNT = TaskSpec(
   id="fly-walk-mount",
@@ -81,7 +85,7 @@ MOUNT = TaskSpec(
           x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
   subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("mount", DRONE, segment=1, offset=4.0),
             SubTask("tunnel-2", WALKER, segment=4)],
-  horizon=20.0,
+  horizon=HORIZON,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.04, eps_start=0.05, eps_end=0.01),
   reward=RewardParams(updown=0.8, updown_clearance=2.0, crash_penalty=20.0),
@@ -97,7 +101,7 @@ PIT = TaskSpec(
           x_start=-50.0, lead_segment=Tunnel(20.0, 1.4), x_end=500.0),
   subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("pit", DRONE, segment=1, offset=2.0),
             SubTask("tunnel-2", WALKER, segment=4)],
-  horizon=20.0,
+  horizon=HORIZON,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.05, eps_start=0.04, eps_end=0.01),
   reward=RewardParams(crash_penalty=20.0),

@@ -232,16 +232,17 @@ class ReconfigEnv(VecEnv):
     self.reset_idx(torch.arange(self.num_envs, device=self.sim.torch_device))
     return self.get_observations(), {}
 
-  def _start_states(self, n: int):
+  def _start_states(self, n: int, gen: torch.Generator | None = None):
     dev = self.sim.torch_device
+    gen = self.gen if gen is None else gen
     t = self.task
     if self.subtask is None:
       sub = torch.zeros(n, dtype=torch.long, device=dev)
     else:
       sub = torch.full((n,), self.subtask, dtype=torch.long, device=dev)
     x = self._subtask_x[sub]
-    y = (torch.rand(n, generator=self.gen, device=dev) * 2 - 1) * t.start_y
-    yaw = (torch.rand(n, generator=self.gen, device=dev) * 2 - 1) * t.start_yaw
+    y = (torch.rand(n, generator=gen, device=dev) * 2 - 1) * t.start_y
+    yaw = (torch.rand(n, generator=gen, device=dev) * 2 - 1) * t.start_yaw
     z = self.ground(x) + t.robot.start_height
     qpos = self._qpos0.expand(n, -1).clone()
     qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z
@@ -256,10 +257,25 @@ class ReconfigEnv(VecEnv):
     mask[ids] = True
     self._reset_mask(mask)
 
-  def _reset_mask(self, mask: torch.Tensor, forward: bool = True):
+  def reset_seeded(self, seeds, per_seed: int):
+    """Restarts every world, in groups of `per_seed` worlds (one group per seed, in order), each
+    group's start states drawn from a generator of its own seed: a group starts as the same
+    seed's group does in any other env (evaluation runs all its seeds in one batch this way,
+    where the GPU step costs the same for 256 worlds as for 4096)."""
+    seeds = [int(v) for v in seeds]
+    if per_seed < 1 or len(seeds) * per_seed != self.num_envs:
+      raise ValueError(f"reset_seeded: {len(seeds)} seeds x {per_seed} worlds per seed must be the env's "
+                       f"{self.num_envs} worlds")
+    dev = self.sim.torch_device
+    parts = [self._start_states(per_seed, torch.Generator(device=dev).manual_seed(v)) for v in seeds]
+    states = tuple(torch.cat([p[i] for p in parts]) for i in range(3))
+    self._reset_mask(torch.ones(self.num_envs, dtype=torch.bool, device=dev), states=states)
+    return self.get_observations(), {}
+
+  def _reset_mask(self, mask: torch.Tensor, forward: bool = True, states=None):
     """Reset the masked worlds; no host synchronisation (used inside step(), without the MJWarp
     forward: observations read qpos/qvel only, and the next step recomputes the rest)."""
-    sub, qpos, qvel = self._start_states(self.num_envs)
+    sub, qpos, qvel = self._start_states(self.num_envs) if states is None else states
     self.sim.reset(qpos=qpos, qvel=qvel, validate=False, mask=mask, forward=forward)
     m = mask
     self.subtask_buf.copy_(torch.where(m, sub, self.subtask_buf))

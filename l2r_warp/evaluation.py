@@ -24,8 +24,10 @@ class EvaluationError(ValueError):
 def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
              device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25,
              start_subtask: int | None = None) -> dict:
-  """S per episode for each seed (one episode per world, `episodes` worlds), per-seed medians,
-  their median and standard deviation across seeds, the switches made and where (x).
+  """S per episode for each seed (one episode per world, `episodes` worlds per seed), per-seed
+  medians, their median and standard deviation across seeds, the switches made and where (x).
+  All seeds run in one batch, each seed's group of worlds started from that seed
+  (ReconfigEnv.reset_seeded): a seed's episodes do not depend on which other seeds run.
   `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
   at full height); S is still measured from the map's start."""
@@ -50,70 +52,72 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     if not 0 <= start_subtask < n_sub:
       raise EvaluationError(f"start_subtask must be in [0, {n_sub}), got {start_subtask}")
   seeds = list(seeds)
+  if not seeds:
+    raise EvaluationError("seeds must name at least one seed, got none")
   results = {"task": getattr(task, "id", task), "mode": mode, "policy": policy_dir, "L_map": None, "seeds": {}}
   if mode == "primitive":
     results["subtask"] = subtask
   if start_subtask is not None:
     results["start_subtask"] = start_subtask
-  for seed in seeds:
-    try:
-      senv = make_scheduler_env(task, policy_dir, episodes, device, seed, interval, start_subtask=start_subtask)
-    except ValueError as err:  # a run without that sub-task's primitive
-      raise EvaluationError(str(err)) from None
-    e = senv.env
-    if mode == "primitive":
-      k = primitive_index(senv.primitives, subtask)
-      if k is None:
-        raise EvaluationError(f"subtask {subtask}: no such primitive in {policy_dir} "
-                              f"(it has {sorted(p.subtask for p in senv.primitives)})")
-      senv.initial = k
-      senv.current.fill_(k)
-      e.set_configuration(senv.masks[senv.current] > 0.5, senv.angles[senv.current])
-      act = lambda obs, k=k: torch.full((senv.num_envs, 1), float(k), device=e.sim.torch_device)  # noqa: E731
-    elif mode == "heuristic":
-      act = HeuristicScheduler(senv)
-    else:
-      ckpt = latest_checkpoint(sched_dir)
-      cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
-      runner = SchedulerRunner(senv, cfg, log_dir=None, device=e.sim.device)
-      runner.load(ckpt, load_cfg=WEIGHTS_ONLY)  # also a compact checkpoint (no optimizer state)
-      act = runner.get_inference_policy(device=e.sim.device)
-    results["L_map"] = e.L_map
-    N = senv.num_envs
-    finished = torch.zeros(N, dtype=torch.bool)
-    S = torch.zeros(N)
-    switches = [[] for _ in range(N)]
-    rec = _record_world0(senv, video, fps, finished) if video and seed == seeds[0] else None
-    macro = senv.max_episode_length
-    if seconds is not None:
-      macro = max(1, min(macro, int(round(seconds / (e.dt * senv.interval)))))
-    results["horizon_s"] = macro * senv.interval * e.dt
-    obs = senv.get_observations()
-    ok = False
-    try:
-      with torch.inference_mode():
-        for _ in range(macro):
-          x_before = e.sim.qpos[:, 0].cpu()
-          obs, _, dones, _ = senv.step(act(obs))
-          for i in torch.nonzero(senv.last_switched.cpu() & ~finished).flatten().tolist():
-            switches[i].append(round(float(x_before[i]), 3))
-          d = dones.bool().cpu() & ~finished
-          S = torch.where(d, e.last_episode_S.cpu(), S)
-          finished |= d
-          if bool(finished.all()):
-            break
-      ok = True
-    finally:
-      if rec is not None:  # the video appears only for a finished rollout
-        senv.observer = None
-        rec.close(keep=ok)
-    if rec is not None:
-      results["video"] = video
-      results["video_frames"] = rec.frames
-    S = torch.where(finished, S, (e.sim.qpos[:, 0].cpu() - e.x_map_start) / e.L_map)
-    s_list = [round(float(v), 4) for v in S]
+  E = episodes
+  try:  # every seed in one batch: a group of `episodes` worlds per seed, started from that seed
+    senv = make_scheduler_env(task, policy_dir, E * len(seeds), device, seeds[0], interval, start_subtask=start_subtask)
+  except ValueError as err:  # a run without that sub-task's primitive
+    raise EvaluationError(str(err)) from None
+  e = senv.env
+  if mode == "primitive":
+    k = primitive_index(senv.primitives, subtask)
+    if k is None:
+      raise EvaluationError(f"subtask {subtask}: no such primitive in {policy_dir} "
+                            f"(it has {sorted(p.subtask for p in senv.primitives)})")
+    senv.initial = k
+    act = lambda obs, k=k: torch.full((senv.num_envs, 1), float(k), device=e.sim.torch_device)  # noqa: E731
+  elif mode == "heuristic":
+    act = HeuristicScheduler(senv)
+  else:
+    ckpt = latest_checkpoint(sched_dir)
+    cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
+    runner = SchedulerRunner(senv, cfg, log_dir=None, device=e.sim.device)
+    runner.load(ckpt, load_cfg=WEIGHTS_ONLY)  # also a compact checkpoint (no optimizer state)
+    act = runner.get_inference_policy(device=e.sim.device)
+  obs, _ = senv.reset_seeded(seeds, E)
+  results["L_map"] = e.L_map
+  N = senv.num_envs
+  finished = torch.zeros(N, dtype=torch.bool)
+  S = torch.zeros(N)
+  switches = [[] for _ in range(N)]
+  rec = _record_world0(senv, video, fps, finished) if video else None  # world 0: the first seed's
+  macro = senv.max_episode_length
+  if seconds is not None:
+    macro = max(1, min(macro, int(round(seconds / (e.dt * senv.interval)))))
+  results["horizon_s"] = macro * senv.interval * e.dt
+  ok = False
+  try:
+    with torch.inference_mode():
+      for _ in range(macro):
+        x_before = e.sim.qpos[:, 0].cpu()
+        obs, _, dones, _ = senv.step(act(obs))
+        for i in torch.nonzero(senv.last_switched.cpu() & ~finished).flatten().tolist():
+          switches[i].append(round(float(x_before[i]), 3))
+        d = dones.bool().cpu() & ~finished
+        S = torch.where(d, e.last_episode_S.cpu(), S)
+        finished |= d
+        if bool(finished.all()):
+          break
+    ok = True
+  finally:
+    if rec is not None:  # the video appears only for a finished rollout
+      senv.observer = None
+      rec.close(keep=ok)
+  if rec is not None:
+    results["video"] = video
+    results["video_frames"] = rec.frames
+  S = torch.where(finished, S, (e.sim.qpos[:, 0].cpu() - e.x_map_start) / e.L_map)
+  for g, seed in enumerate(seeds):
+    s_list = [round(float(v), 4) for v in S[g * E:(g + 1) * E]]
     results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list),
-                                   "switches": [len(s) for s in switches], "switch_x": switches}
+                                   "switches": [len(s) for s in switches[g * E:(g + 1) * E]],
+                                   "switch_x": switches[g * E:(g + 1) * E]}
   medians = [v["median_S"] for v in results["seeds"].values()]
   results["median_S"] = statistics.median(medians)
   results["std_S_across_seeds"] = statistics.pstdev(medians) if len(medians) > 1 else 0.0

@@ -209,6 +209,19 @@ class SchedulerEnv(VecEnv):
     env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
     self._obs = env.get_observations()
 
+  def reset_seeded(self, seeds, per_seed: int):
+    """ReconfigEnv.reset_seeded (a group of `per_seed` worlds per seed), then every world in the
+    initial configuration with no switch made; the next step is every world's first decision."""
+    e = self.env
+    e.reset_seeded(seeds, per_seed)
+    self.current.fill_(self.initial)
+    self.switches.zero_()
+    self.episode_length_buf.zero_()
+    self.last_switch_x.fill_(float("nan"))
+    e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
+    self._obs = e.get_observations()
+    return self.get_observations(), {}
+
   def get_observations(self) -> TensorDict:
     e, o = self.env, self._obs
     x = e.sim.qpos[:, :1]

@@ -172,6 +172,12 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert all(abs(v - S_lane) < 0.5 / r["L_map"] for v in r["seeds"]["0"]["S"]), (r["seeds"]["0"]["S"], S_lane)
   with pytest.raises(EvaluationError, match="start_subtask must be in"):
     evaluate(narrow, str(rd), "primitive", episodes=2, device="cpu", start_subtask=2)
+  with pytest.raises(EvaluationError, match="seeds must name at least one seed"):
+    evaluate(narrow, str(rd), "primitive", episodes=2, seeds=[], device="cpu")
+  # every seed runs in one batch; a seed's episodes are the same whichever seeds run beside it
+  kw = dict(episodes=2, device="cpu", interval=3, seconds=0.24)
+  both, one = evaluate(narrow, str(rd), "heuristic", seeds=[0, 1], **kw), evaluate(narrow, str(rd), "heuristic", seeds=[1], **kw)
+  assert both["seeds"]["1"]["S"] == pytest.approx(one["seeds"]["1"]["S"], abs=1e-4)
   # --compare ran scripts/compare.py: every policy of the run in one table, the hierarchy against the others
   c = json.loads((rd / "compare.json").read_text())
   names = ["hierarchy", "heuristic", "primitive 0 (plane)", "primitive 1 (lane)"]

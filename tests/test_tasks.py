@@ -360,3 +360,19 @@ def test_in_step_resets_skip_the_forward_without_changing_trajectories():
     assert torch.equal(envs[0].sim.qpos, envs[1].sim.qpos) and torch.equal(envs[0].sim.qvel, envs[1].sim.qvel)
     assert torch.equal(out[0][1], out[1][1])
   assert resets >= 3  # world 0's time-out, both worlds at the crash step
+
+
+def test_seeded_resets_start_each_group_from_its_own_seed():
+  """reset_seeded: worlds in groups, one per seed; a group's start states (yaw here) depend on its
+  seed only, not on the env's own seed or the other groups; a count that does not add up is
+  an error naming it."""
+  env = make_env("car-leg-narrow", 4, device="cpu", seed=9)
+  env.reset_seeded([0, 1], 2)
+  q = env.sim.qpos.clone()
+  other = make_env("car-leg-narrow", 2, device="cpu", seed=3)
+  other.reset_seeded([1], 2)
+  assert torch.equal(other.sim.qpos, q[2:])
+  assert not torch.allclose(q[:2, 6], q[2:, 6])  # yaw ~ U(-18, 18) deg per seed: qpos[6] = sin(yaw / 2)
+  assert (env.start_x == q[:, 0]).all() and (env.episode_length_buf == 0).all()
+  with pytest.raises(ValueError, match="3 seeds x 2 worlds per seed must be the env's 4 worlds"):
+    env.reset_seeded([0, 1, 2], 2)

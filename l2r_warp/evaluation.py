@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import statistics
+import time
 
 import torch
 
@@ -31,7 +32,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
   at full height); S is still measured from the map's start."""
-  from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, latest_checkpoint
+  from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, latest_checkpoint
+
+  t0 = time.monotonic()
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
   if mode not in MODES:
@@ -118,6 +121,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list),
                                    "switches": [len(s) for s in switches[g * E:(g + 1) * E]],
                                    "switch_x": switches[g * E:(g + 1) * E]}
+  results["device"] = _card(e.sim.device)
+  results["worlds"] = N
+  results["wall_clock_s"] = round(time.monotonic() - t0, 1)  # env build, policy load and rollout
   medians = [v["median_S"] for v in results["seeds"].values()]
   results["median_S"] = statistics.median(medians)
   results["std_S_across_seeds"] = statistics.pstdev(medians) if len(medians) > 1 else 0.0

@@ -54,9 +54,11 @@ def training_table(training: dict) -> str:
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
-  lines = [f"| {task_id} | median S | std across seeds | switches / episode |", "|---|---:|---:|---:|"]
+  lines = [f"| {task_id} | median S | std across seeds | switches / episode | evaluation (s) |",
+           "|---|---:|---:|---:|---:|"]
   for name, r in runs.items():
-    lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {r['mean_switches']:.2f} |")
+    lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {r['mean_switches']:.2f} | "
+                 f"{r.get('wall_clock_s', float('nan')):.0f} |")
   if summary.get("hierarchy_beats") is not None:
     lines.append("")
     b, e = summary["hierarchy_beats"], summary["hierarchy_beats_every_seed"]

@@ -156,6 +156,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
       assert not list(tmp_path.glob("*.tmp*"))
     assert data["mode"] == mode and set(data["seeds"]) == {"0", "1"}
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
+    assert data["worlds"] == 2 * 2 and data["device"].startswith("cpu") and 0 < data["wall_clock_s"] < 900
     if mode == "primitive":
       assert data["seeds"]["0"]["switches"] == [0, 0]
   # a primitive evaluated from its own sub-task's start (the lane, 3 m before it): 1 decision of 0.12 s
@@ -188,7 +189,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   h0, b0 = c["runs"]["hierarchy"]["seeds"]["0"]["median_S"], c["runs"][c["best_primitive"]]["seeds"]["0"]["median_S"]
   assert c["hierarchy_beats_every_seed"]["best_primitive"] == (h0 > b0)  # one seed here
   md = (rd / "compare.md").read_text()
-  assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md
+  assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md and "| evaluation (s) |" in md
   # what a results table needs of each training: command, card, iterations, env steps, wall-clock
   tr = c["training"]
   assert list(tr) == ["primitive 0", "primitive 1", "scheduler"]

@@ -291,13 +291,13 @@ class HeuristicScheduler:
     order = torch.argsort(starts)
     self.starts, self.order = starts[order], order
     self.by_subtask = {p.subtask: k for k, p in enumerate(sched_env.primitives)}
+    # sub-task -> primitive index (0 for a sub-task without one), built once: no host copy per decision
+    self.table = torch.tensor([self.by_subtask.get(i, 0) for i in range(len(self.starts))], device=starts.device)
 
   def __call__(self, obs=None) -> torch.Tensor:
     x = self.env.env.sim.qpos[:, 0] + self.lookahead
     idx = (torch.searchsorted(self.starts, x, right=True) - 1).clamp(min=0)
-    sub = self.order[idx]
-    table = torch.tensor([self.by_subtask.get(i, 0) for i in range(len(self.starts))], device=x.device)
-    return table[sub].float().unsqueeze(-1)
+    return self.table[self.order[idx]].float().unsqueeze(-1)
 
 
 def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_interval: int = 50,

@@ -33,9 +33,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
   at full height); S is still measured from the map's start."""
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, latest_checkpoint
+  from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
   t0 = time.monotonic()
-  from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
   if mode not in MODES:
     raise EvaluationError(f"mode must be one of {MODES}, got {mode!r}")

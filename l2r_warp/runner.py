@@ -290,7 +290,7 @@ class PrimitiveRunner(AtomicRunner):
 
     row = {"iteration": self.current_learning_iteration, "env_steps": self.alg.env_steps,
            "mean_S_last_episode": round(float(self.env.last_episode_S.mean()), 5),
-           **({"mean_terrain_scale": round(float(scale.float().mean()), 4)} if scale is not None else {}),
+           **({"mean_terrain_scale": round(float(scale.mean()), 4)} if scale is not None else {}),
            **design_summary(self.alg, self.alg.pending["o_t"], self.env.sim.lockable)}
     with open(os.path.join(os.path.dirname(path), "design.jsonl"), "a") as f:
       f.write(json.dumps(row) + "\n")

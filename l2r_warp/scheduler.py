@@ -196,30 +196,32 @@ class SchedulerEnv(VecEnv):
     self.num_actions = 1
     self.max_episode_length = -(-env.max_episode_length // self.interval)
     dev = env.sim.torch_device
-    self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
+    self.episode_length_buf = torch.empty(self.num_envs, dtype=torch.long, device=dev)
     self.masks = torch.stack([p.mask for p in primitives])  # [K, J]
     self.angles = torch.stack([p.angles for p in primitives])
     if not 0 <= initial < self.K:
       raise ValueError(f"initial configuration must be in [0, {self.K}), got {initial}")
     self.initial = int(initial)
-    self.current = torch.full((self.num_envs,), self.initial, dtype=torch.long, device=dev)
-    self.switches = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
-    self.last_switch_x = torch.full((self.num_envs,), float("nan"), device=dev)
+    self.current = torch.empty(self.num_envs, dtype=torch.long, device=dev)  # these four: set by _begin
+    self.switches = torch.empty(self.num_envs, dtype=torch.long, device=dev)
+    self.last_switch_x = torch.empty(self.num_envs, device=dev)
     self.observer = None  # optional callable(dones) after every control step (evaluate.py --video)
-    env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
-    self._obs = env.get_observations()
+    self._begin()
 
-  def reset_seeded(self, seeds, per_seed: int):
-    """ReconfigEnv.reset_seeded (a group of `per_seed` worlds per seed), then every world in the
-    initial configuration with no switch made; the next step is every world's first decision."""
-    e = self.env
-    e.reset_seeded(seeds, per_seed)
+  def _begin(self) -> None:
+    """Every world in the initial configuration with no switch made, on the env's current states."""
     self.current.fill_(self.initial)
     self.switches.zero_()
     self.episode_length_buf.zero_()
     self.last_switch_x.fill_(float("nan"))
-    e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
-    self._obs = e.get_observations()
+    self.env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
+    self._obs = self.env.get_observations()
+
+  def reset_seeded(self, seeds, per_seed: int):
+    """ReconfigEnv.reset_seeded (a group of `per_seed` worlds per seed), then every world in the
+    initial configuration with no switch made; the next step is every world's first decision."""
+    self.env.reset_seeded(seeds, per_seed)
+    self._begin()
     return self.get_observations(), {}
 
   def get_observations(self) -> TensorDict:

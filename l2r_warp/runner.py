@@ -120,6 +120,23 @@ def compact_checkpoint(src: str, dst: str, copy_compact: bool = False) -> str:
   return dst
 
 
+def check_state_shapes(path: str, ckpt: dict, modules: dict) -> None:
+  """Raise ValueError naming the first tensor of checkpoint `path` whose shape differs from this run's
+  network (e.g. a run resumed without the --small it was trained with), instead of torch's wall of
+  size mismatches halfway through loading. `modules` maps a checkpoint key to the module it loads into."""
+  for key, module in modules.items():
+    saved = ckpt.get(key)
+    if module is None or saved is None:
+      continue
+    here = {k: tuple(v.shape) for k, v in module.state_dict().items()}
+    there = {k: tuple(v.shape) for k, v in saved.items() if hasattr(v, "shape")}
+    if here != there:
+      k = sorted(n for n in here.keys() | there.keys() if here.get(n) != there.get(n))[0]
+      raise ValueError(f"--resume: {path} does not fit this run's network: {key}[{k!r}] is "
+                       f"{there.get(k, 'absent')} there and {here.get(k, 'absent')} here; resume with the network "
+                       f"flags it was trained with (--small or not)")
+
+
 def _card(device) -> str:
   if str(device).startswith("cuda") and torch.cuda.is_available():
     return torch.cuda.get_device_name(torch.device(device))
@@ -256,7 +273,11 @@ class AtomicRunner(OnPolicyRunner):
     path = latest_checkpoint(run_dir)
     if path is None:
       raise FileNotFoundError(f"--resume: no model_*.pt checkpoint in {run_dir}")
-    compact = torch.load(path, map_location="cpu", weights_only=False).get("compact")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    compact = ckpt.get("compact")
+    check_state_shapes(path, ckpt, {"actor_state_dict": self.alg.get_policy(),
+                                    "critic_state_dict": getattr(self.alg, "_raw_critic", None),
+                                    "design_state_dict": getattr(self.alg, "design", None)})
     # a compact checkpoint has no optimizer state: the optimizers start afresh
     infos = self.load(path, load_cfg=WEIGHTS_ONLY if compact else None) or {}
     self.current_learning_iteration += 1

@@ -320,6 +320,12 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   first = json.loads((out / "run.json").read_text())
   assert first["iterations"] == 1 and (out / "model_0.pt").exists()
+  # a checkpoint of another network size is refused by name (not torch's wall of size mismatches), nothing written
+  res = subprocess.run([c for c in cmd if c != "--small"] + ["--resume"], capture_output=True, text=True, env=env,
+                       timeout=900)
+  assert res.returncode != 0 and "does not fit this run's network" in res.stderr, res.stderr[-3000:]
+  assert "(256,)" in res.stderr and "(1024,)" in res.stderr and "Traceback" not in res.stderr, res.stderr[-3000:]
+  assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
   two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
   res = subprocess.run(two + ["--resume"], capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]

@@ -66,7 +66,10 @@ def train_one(args, task, subtask: int, run_dir: str):
   if expert:
     runner.alg.set_fixed_design(*env.configuration_tensors(task.subtasks[subtask].expert))
   if args.resume:
-    print(f"resuming from {runner.resume(out)}")
+    try:
+      print(f"resuming from {runner.resume(out)}")
+    except (ValueError, FileNotFoundError) as e:
+      raise SystemExit(str(e)) from None
     if (runner.alg.fixed_design is not None) != expert:
       raise SystemExit(f"--resume: the checkpoint in {out} was trained with --configuration "
                        f"{'expert' if runner.alg.fixed_design is not None else 'learned'}, not {args.configuration}")

@@ -46,7 +46,10 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   os.makedirs(out_dir, exist_ok=True)
   runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)  # rsl-rl: rank 0 writes
   if args.resume:
-    print(f"resuming from {runner.resume(out_dir)}")
+    try:
+      print(f"resuming from {runner.resume(out_dir)}")
+    except (ValueError, FileNotFoundError) as e:
+      raise SystemExit(str(e)) from None
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, it0 = time.time(), runner.current_learning_iteration
   runner.learn(args.max_iterations)

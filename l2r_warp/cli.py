@@ -26,6 +26,16 @@ def positive_float(v: str) -> float:
   return fv
 
 
+def non_negative_float(v: str) -> float:
+  try:
+    fv = float(v)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be a number >= 0, got {v!r}") from None
+  if not 0 <= fv < float("inf"):
+    raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {v}")
+  return fv
+
+
 def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations: int = 500):
   p.add_argument("--task", default=None, help="task id, or a task file PATH.py[:NAME] (default: the registry's "
                  "default task)")

@@ -71,6 +71,22 @@ class ControlActor(MLPModel):
     self.state_normalizer.update(obs["state"])
 
 
+def set_action_std(actor: MLPModel, std: float) -> float:
+  """Sets every action's std of `actor`'s Gaussian to `std` (e.g. a resumed policy whose noise
+  grew as large as its whole control range); returns the mean std it had."""
+  if not (std > 0 and math.isfinite(std)):
+    raise ValueError(f"action std must be a positive finite number, got {std}")
+  d = actor.distribution
+  with torch.no_grad():
+    if d.std_type == "scalar":
+      before = float(d.std_param.mean())
+      d.std_param.fill_(std)
+    else:
+      before = float(d.log_std_param.exp().mean())
+      d.log_std_param.fill_(math.log(std))
+  return before
+
+
 class ControlCritic(MLPModel):
   """The control tail's critic; shares the actor's o_s normaliser (it does not update it)."""
 

@@ -21,8 +21,13 @@ from l2r_warp.task import TaskSpec
 
 def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool = True, control_hidden=(1024, 1024, 1024),
                         design_hidden=(512, 512, 512), num_steps_per_env: int = 24, save_interval: int = 50,
-                        logger: str = "tensorboard") -> dict:
+                        logger: str = "tensorboard", action_std: float | None = None,
+                        entropy_coef: float | None = None) -> dict:
+  """rsl-rl's config of a task's primitive. `action_std` / `entropy_coef` override the task's
+  TrainParams (the control tail's initial std; Tab. 6's entropy coefficient)."""
   tr = task.train
+  action_std = tr.action_std if action_std is None else action_std
+  entropy_coef = tr.entropy_coef if entropy_coef is None else entropy_coef
   return {
     "num_steps_per_env": num_steps_per_env,
     "save_interval": save_interval,
@@ -31,7 +36,7 @@ def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool
     "obs_groups": {"actor": ["state", "task", "design"], "critic": ["state", "task", "design"]},
     "algorithm": {
       "class_name": "l2r_warp.primitive:MultiTailPPO",
-      "learning_rate": tr.learning_rate, "entropy_coef": tr.entropy_coef, "num_learning_epochs": 5,
+      "learning_rate": tr.learning_rate, "entropy_coef": entropy_coef, "num_learning_epochs": 5,
       "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0,
       "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01,
       "eps_greedy": eps_greedy, "eps_start": tr.eps_start, "eps_end": tr.eps_end,
@@ -39,7 +44,8 @@ def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool
       "design_cfg": {"hidden_dims": list(design_hidden), "activation": "elu", "init_std": 1.0},
     },
     "actor": {"class_name": "l2r_warp.primitive:ControlActor", "hidden_dims": list(control_hidden), "activation": "elu",
-              "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}},
+              "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": action_std,
+                                   "std_type": "scalar"}},
     "critic": {"class_name": "l2r_warp.primitive:ControlCritic", "hidden_dims": list(control_hidden), "activation": "elu"},
   }
 

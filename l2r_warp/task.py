@@ -34,6 +34,7 @@ class TrainParams:
   eps_start: float = 0.05
   eps_end: float = 0.01
   stage_opt_start_steps: int = 30_000_000
+  action_std: float = 1.0  # (ours) initial std of the control tail's Gaussian; actions are in [-1, 1]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,6 +4,7 @@ assignment, and a two-iteration training run through train/primitive.py with ONN
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 
@@ -222,7 +223,8 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
 
   env = dict(os.environ, PYTHONPATH=ROOT)
   cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "8",
-         "--max-iterations", "2", "--device", "cpu", "--small", "--log-dir", str(tmp_path), "--run-name", "r"]
+         "--max-iterations", "2", "--device", "cpu", "--small", "--log-dir", str(tmp_path), "--run-name", "r",
+         "--action-std", "0.4", "--entropy-coef", "0"]
   res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   out = tmp_path / "car-leg-stairs" / "r" / "subtask_0"
@@ -253,10 +255,14 @@ def test_train_primitive_cli_two_iterations_and_onnx(tmp_path):
 
   task = get_task("car-leg-stairs")
   e = make_env(task.id, 2, device="cpu")
-  cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128))
+  cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128), action_std=0.4, entropy_coef=0.0)
   runner = PrimitiveRunner(e, cfg, log_dir=None, device="cpu")
+  assert torch.equal(runner.alg.get_policy().distribution.std_param, torch.full((20,), 0.4))
+  assert runner.alg.entropy_coef == 0.0 and primitive_train_cfg(task)["algorithm"]["entropy_coef"] == 0.02
   runner.load(str(ckpt))
   alg = runner.alg
+  # --action-std 0.4 started the noise there: 40 updates move it by far less than back to the default 1.0
+  assert float(alg.get_policy().distribution.std_param.detach().mean()) < 0.7
   rng = np.random.default_rng(0)
   T, J, S = 75, 20, e.get_observations()["state"].shape[-1]
   task_in = rng.normal(size=(4, T)).astype(np.float32)
@@ -327,11 +333,14 @@ def test_resume_continues_the_run(tmp_path):
   assert "(256,)" in res.stderr and "(1024,)" in res.stderr and "Traceback" not in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
   two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
-  res = subprocess.run(two + ["--resume"], capture_output=True, text=True, env=env, timeout=900)
+  res = subprocess.run(two + ["--resume", "--action-std", "0.3"], capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   assert "resuming from" in res.stdout and (out / "model_1.pt").exists()
+  before = re.search(r"action std reset from ([0-9.]+) \(mean\) to 0.3", res.stdout)
+  assert before and abs(float(before.group(1)) - 1.0) < 0.1  # one iteration from the default 1.0
   ckpt = torch.load(out / "model_1.pt", map_location="cpu", weights_only=False)
   assert ckpt["iter"] == 1
+  assert float(ckpt["actor_state_dict"]["distribution.std_param"].mean()) < 0.65  # reset to 0.3, then 20 updates
   both = json.loads((out / "run.json").read_text())
   assert both["iterations"] == 2 and both["env_steps"] == 1 * 4 * 4 + 1 * 4 * 2 and both["num_envs"] == 2
   assert both["wall_clock_s"] > first["wall_clock_s"] and "--resume" in both["command"]
@@ -443,6 +452,8 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
   (["--task", "nope"], "unknown task"),
   (["--task", "nope.py"], "task file 'nope.py' does not exist"),
   (["--max-seconds", "0"], "positive"),
+  (["--action-std", "0"], "positive"),
+  (["--entropy-coef", "-0.1"], ">= 0"),
   (["--configuration", "random"], "invalid choice"),
   (["--stage-opt-start-steps", "0"], "positive integer"),
   (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),

@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main(argv=None) -> int:
-  from l2r_warp.cli import add_common, positive, positive_float, resolve_task
+  from l2r_warp.cli import add_common, non_negative_float, positive, positive_float, resolve_task
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
@@ -34,6 +34,8 @@ def main(argv=None) -> int:
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: primitives in the domain experts' configurations (an ablation of the design tails)")
   p.add_argument("--no-curriculum", action="store_true", help="see train/primitive.py")
+  p.add_argument("--action-std", type=positive_float, default=None, help="primitives: see train/primitive.py")
+  p.add_argument("--entropy-coef", type=non_negative_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--small", action="store_true")
   p.add_argument("--compare", action="store_true", help="evaluate hierarchy, heuristic and each primitive at the end")
   p.add_argument("--eval-episodes", type=positive, default=64, help="with --compare: worlds (episodes) per seed")

@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from l2r_warp.cli import add_common, positive
+  from l2r_warp.cli import add_common, non_negative_float, positive, positive_float
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
@@ -38,6 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--no-curriculum", action="store_true",
                  help="train on the task's map from the start, also where the sub-task declares a terrain curriculum")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
+  p.add_argument("--action-std", type=positive_float, default=None,
+                 help="the control tail's initial action std (default: the task's, 1.0; actions are in [-1, 1]); "
+                      "with --resume, the resumed policy's std is reset to it")
+  p.add_argument("--entropy-coef", type=non_negative_float, default=None,
+                 help="PPO's entropy coefficient (default: the task's, Tab. 6)")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
 
@@ -56,7 +61,9 @@ def train_one(args, task, subtask: int, run_dir: str):
                  curriculum=not getattr(args, "no_curriculum", False))
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
-                            num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval, **hidden)
+                            num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
+                            action_std=getattr(args, "action_std", None), entropy_coef=getattr(args, "entropy_coef", None),
+                            **hidden)
   if getattr(args, "stage_opt_start_steps", None):
     cfg["algorithm"]["stage_opt_start_steps"] = args.stage_opt_start_steps
   out = os.path.join(run_dir, f"subtask_{subtask}")
@@ -73,6 +80,11 @@ def train_one(args, task, subtask: int, run_dir: str):
     if (runner.alg.fixed_design is not None) != expert:
       raise SystemExit(f"--resume: the checkpoint in {out} was trained with --configuration "
                        f"{'expert' if runner.alg.fixed_design is not None else 'learned'}, not {args.configuration}")
+    if getattr(args, "action_std", None) is not None:
+      from l2r_warp.primitive import set_action_std
+
+      print(f"action std reset from {set_action_std(runner.alg.get_policy(), args.action_std):.3f} (mean) to "
+            f"{args.action_std}")
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, steps0 = time.time(), runner.alg.env_steps
   runner.learn(args.max_iterations)

@@ -16,7 +16,8 @@
 # PRIM_ITERATIONS (iteration caps by sub-task index, e.g. "60": sub-task 0 of every task stops after
 # 60 iterations and leaves the card to the others; "-" or a missing entry: MAX_ITERATIONS; "0": not
 # trained, its checkpoint must already be in $OUT_DIR/runs/<task>/pipeline/subtask_<i>/, e.g. to go
-# on from an earlier run with PRIM_EXTRA="... --resume" for the others), PRIM_SAVE_INTERVAL (100),
+# on from an earlier run with PRIM_EXTRA="... --resume" for the others), PRIM_EXTRA_<i> (flags for sub-task i
+# only, after PRIM_EXTRA, e.g. PRIM_EXTRA_1="--num-envs 8192 --action-std 0.5"), PRIM_SAVE_INTERVAL (100),
 # BENCH_TASKS (default: every registered task), BUDGET_SECONDS (a whole-run budget: PRIM_SECONDS
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
@@ -88,8 +89,10 @@ for t in $TASKS; do
     its=${PRIM_ITERS[$i]:--}
     [[ "$its" == 0 ]] && { echo "[reproduce] $t sub-task $i: not trained (PRIM_ITERATIONS), its checkpoint is kept"; continue; }
     [[ "$its" == "-" ]] && its=$MAX_ITERATIONS
+    own="PRIM_EXTRA_$i"
     python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$its" \
-      --max-seconds "$PRIM_SECONDS" --save-interval "$PRIM_SAVE_INTERVAL" "${common[@]}" $PRIM_EXTRA > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
+      --max-seconds "$PRIM_SECONDS" --save-interval "$PRIM_SAVE_INTERVAL" "${common[@]}" $PRIM_EXTRA ${!own:-} \
+      > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
     pids+=($!)
   done
 done

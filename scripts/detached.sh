@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# Runs the whole method (scripts/reproduce.sh) on a GPU machine that a caller reaches only by short
+# commands and that may be taken back (a lent or preemptible machine, a cluster node): `run`
+# starts it detached (setsid) and returns at once; `poll SECONDS` waits for it at most that long,
+# prints each training's progress, and once it is done copies what should leave the machine into
+# $COLLECT: compact checkpoints (resumable with --resume), the ONNX hierarchy, the compare tables,
+# the logs and the Warp kernel cache (which spares the next machine of the same GPU architecture
+# its ~2-minute compile).
+#
+#   RES=/tmp/res TASKS=car-leg-stairs PRIM_SECONDS=900 bash scripts/detached.sh run
+#   RES=/tmp/res bash scripts/detached.sh poll 480     # again until it prints "[detached] done"
+#
+# Settings (environment): RES (working directory, default /tmp/l2r-detached: reproduce.sh's
+# OUT_DIR), COLLECT (where poll copies the results, default $OUT if set, else $RES/collect),
+# WCACHE_TAR (a .tar.xz of a Warp kernel cache, unpacked into $WARP_CACHE_PATH before anything
+# compiles, when the file exists), SEED_RUN (a run directory with subtask_<i>/ checkpoints copied
+# into the pipeline first, e.g. for PRIM_ITERATIONS="0 -" with --resume), DIAG_SUBTASK (a sub-task
+# index: that primitive is also evaluated from its own segment's start, e.g. 1 for the stairs
+# walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), and every setting
+# of scripts/reproduce.sh (TASKS names one task here).
+set -uo pipefail
+cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+RES=${RES:-/tmp/l2r-detached}
+verb=${1:-}
+
+if [[ "$verb" == run ]]; then
+  [[ -e "$RES/STARTED" ]] && { echo "[detached] $RES already holds a run (remove it first)" >&2; exit 2; }
+  read -r -a tasks <<< "${TASKS:-car-leg-stairs}"
+  ((${#tasks[@]} == 1)) || { echo "[detached] TASKS must name one task, got '${TASKS:-}'" >&2; exit 2; }
+  mkdir -p "$RES"
+  if [[ -n "${WCACHE_TAR:-}" && -f "$WCACHE_TAR" ]]; then
+    [[ -n "${WARP_CACHE_PATH:-}" ]] || { echo "[detached] WCACHE_TAR needs WARP_CACHE_PATH" >&2; exit 2; }
+    mkdir -p "$WARP_CACHE_PATH" && tar -xJf "$WCACHE_TAR" -C "$WARP_CACHE_PATH" && echo "[detached] kernel cache unpacked"
+  fi
+  if [[ -n "${SEED_RUN:-}" ]]; then
+    mkdir -p "$RES/runs/${tasks[0]}/pipeline" && cp -r "$SEED_RUN"/. "$RES/runs/${tasks[0]}/pipeline/"
+  fi
+  date +%s > "$RES/STARTED"
+  export TASKS="${tasks[0]}" OUT_DIR="$RES" BENCH=${BENCH:-0} PYTHONUNBUFFERED=1
+  setsid nohup bash -c '
+    t=$TASKS; run=$OUT_DIR/runs/$t/pipeline
+    bash scripts/reproduce.sh; rc=$?
+    if [[ -n "${DIAG_SUBTASK:-}" ]]; then
+      python scripts/evaluate.py --task "$t" --policy "$run" --mode primitive --subtask "$DIAG_SUBTASK" \
+        --start-subtask "$DIAG_SUBTASK" --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0} --json "$run/diag_subtask_$DIAG_SUBTASK.json" \
+        > "$OUT_DIR/logs/diag.log" 2>&1 || echo "[detached] the diagnostic evaluation failed"
+    fi
+    if [[ $rc == 0 && "${EXPORT:-1}" == 1 ]]; then
+      python scripts/export_onnx.py --task "$t" --run "$run" --hierarchy > "$OUT_DIR/logs/export.log" 2>&1 || rc=3
+    fi
+    python scripts/compact_checkpoint.py "$run" "$OUT_DIR/compact" > "$OUT_DIR/logs/compact.log" 2>&1
+    [[ -n "${WARP_CACHE_PATH:-}" && -d "$WARP_CACHE_PATH" ]] && tar -cJf "$OUT_DIR/wcache.tar.xz" -C "$WARP_CACHE_PATH" .
+    echo $rc > "$OUT_DIR/ALLDONE"' > "$RES/detached.log" 2>&1 < /dev/null &
+  echo "[detached] started ${tasks[0]} in $RES (log: $RES/detached.log)"
+  exit 0
+fi
+
+if [[ "$verb" == poll ]]; then
+  limit=${2:-480}
+  [[ "$limit" =~ ^[0-9]+$ ]] || { echo "[detached] poll SECONDS must be an integer, got '$limit'" >&2; exit 2; }
+  [[ -e "$RES/STARTED" ]] || { echo "[detached] nothing started in $RES" >&2; exit 2; }
+  t0=$(date +%s)
+  progress() {
+    echo "[detached] $(( $(date +%s) - $(cat "$RES/STARTED") )) s since the start"
+    for log in "$RES"/logs/*.log; do
+      [[ -f "$log" ]] || continue
+      # rsl-rl's iteration header, the curriculum and the action noise, and the last error, if any
+      line=$(grep -aE "Learning iteration|Mean reward|terrain_scale\b|S_last|noise std|action std|Error|error:" "$log" | tail -n 6 | tr -s ' ' | paste -sd '|')
+      echo "  $(basename "$log"): $line"
+    done
+  }
+  n=0
+  while [[ ! -e "$RES/ALLDONE" ]] && (( $(date +%s) - t0 < limit )); do
+    sleep 10
+    (( ++n % 12 == 0 )) && progress
+  done
+  progress
+  if [[ ! -e "$RES/ALLDONE" ]]; then echo "[detached] still running"; exit 0; fi
+  COLLECT=${COLLECT:-${OUT:-$RES/collect}}
+  mkdir -p "$COLLECT"
+  run=$(ls -d "$RES"/runs/*/pipeline | head -n 1)
+  cp "$RES/RESULTS.md" "$COLLECT/" 2>/dev/null
+  # one file per compact checkpoint (each under 16 MB), everything small in one tarball
+  for d in "$RES"/compact/*/; do
+    [[ -d "$d" ]] && tar -czf "$COLLECT/ckpt_$(basename "$d").tgz" -C "$RES/compact" "$(basename "$d")"
+  done
+  tar -czf "$COLLECT/small.tgz" -C "$RES" logs detached.log $(cd "$RES" && ls -d runs/*/pipeline/*.json runs/*/pipeline/*.md \
+    runs/*/pipeline/*/run.json 2>/dev/null)
+  [[ -d "$run/hierarchy" ]] && tar -czf "$COLLECT/hierarchy.tgz" -C "$run" hierarchy
+  [[ -f "$RES/wcache.tar.xz" ]] && cp "$RES/wcache.tar.xz" "$COLLECT/"
+  echo "[detached] done (rc $(cat "$RES/ALLDONE")); collected in $COLLECT: $(ls "$COLLECT" | paste -sd ' ')"
+  [[ -f "$run/compare.md" ]] && cat "$run/compare.md"
+  exit 0
+fi
+
+echo "usage: bash scripts/detached.sh run | poll SECONDS (settings in the header)" >&2
+exit 2

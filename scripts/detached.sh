@@ -16,8 +16,9 @@
 # compiles, when the file exists), SEED_RUN (a run directory with subtask_<i>/ checkpoints copied
 # into the pipeline first, e.g. for PRIM_ITERATIONS="0 -" with --resume), DIAG_SUBTASK (a sub-task
 # index: that primitive is also evaluated from its own segment's start, e.g. 1 for the stairs
-# walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), and every setting
-# of scripts/reproduce.sh (TASKS names one task here).
+# walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
+# that ends before the run also packs the latest checkpoints so far, partial_<dir>.tgz), and every
+# setting of scripts/reproduce.sh (TASKS names one task here; STOP_AFTER=primitives).
 set -uo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RES=${RES:-/tmp/l2r-detached}
@@ -45,7 +46,7 @@ if [[ "$verb" == run ]]; then
         --start-subtask "$DIAG_SUBTASK" --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0} --json "$run/diag_subtask_$DIAG_SUBTASK.json" \
         > "$OUT_DIR/logs/diag.log" 2>&1 || echo "[detached] the diagnostic evaluation failed"
     fi
-    if [[ $rc == 0 && "${EXPORT:-1}" == 1 ]]; then
+    if [[ $rc == 0 && "${EXPORT:-1}" == 1 && "${STOP_AFTER:-}" != primitives ]]; then
       python scripts/export_onnx.py --task "$t" --run "$run" --hierarchy > "$OUT_DIR/logs/export.log" 2>&1 || rc=3
     fi
     python scripts/compact_checkpoint.py "$run" "$OUT_DIR/compact" > "$OUT_DIR/logs/compact.log" 2>&1
@@ -75,9 +76,20 @@ if [[ "$verb" == poll ]]; then
     (( ++n % 12 == 0 )) && progress
   done
   progress
-  if [[ ! -e "$RES/ALLDONE" ]]; then echo "[detached] still running"; exit 0; fi
   COLLECT=${COLLECT:-${OUT:-$RES/collect}}
   mkdir -p "$COLLECT"
+  if [[ ! -e "$RES/ALLDONE" ]]; then
+    if [[ "${PARTIAL:-0}" == 1 ]]; then  # the latest checkpoints so far, in case the machine is taken back
+      for d in "$RES"/runs/*/pipeline; do
+        rm -rf "$RES/partial" && python scripts/compact_checkpoint.py "$d" "$RES/partial" > /dev/null 2>&1
+      done
+      for d in "$RES"/partial/*/; do
+        [[ -d "$d" ]] && tar -czf "$COLLECT/partial_$(basename "$d").tgz" -C "$RES/partial" "$(basename "$d")"
+      done
+      echo "[detached] partial checkpoints: $(ls "$COLLECT" | paste -sd ' ')"
+    fi
+    echo "[detached] still running"; exit 0
+  fi
   run=$(ls -d "$RES"/runs/*/pipeline | head -n 1)
   cp "$RES/RESULTS.md" "$COLLECT/" 2>/dev/null
   # one file per compact checkpoint (each under 16 MB), everything small in one tarball

@@ -22,6 +22,7 @@
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}, all of them in $OUT_DIR/RESULTS.md; $OUT_DIR/DONE once finished.
+# STOP_AFTER=primitives ends the run after the primitives (no scheduler, no comparison).
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 read -r -a PRIM_ITERS <<< "${PRIM_ITERATIONS:-}"
@@ -99,6 +100,11 @@ done
 fail=0
 for p in "${pids[@]}"; do wait "$p" || fail=1; done
 [[ $fail == 0 ]] || { echo "[reproduce] a primitive training failed (see $OUT_DIR/logs)"; exit 1; }
+if [[ "${STOP_AFTER:-}" == primitives ]]; then
+  touch "$OUT_DIR/DONE"
+  echo "[reproduce] STOP_AFTER=primitives: done after the primitives: $OUT_DIR"
+  exit 0
+fi
 
 pids=()
 for t in $TASKS; do

@@ -61,6 +61,13 @@ for t in $TASKS; do  # a sub-task that is not trained (PRIM_ITERATIONS entry 0) 
     fi
   done
 done
+[[ -z "${STOP_AFTER:-}" || "$STOP_AFTER" == primitives ]] || { echo "[reproduce] STOP_AFTER must be empty or 'primitives', got '$STOP_AFTER'" >&2; exit 2; }
+for v in $(compgen -v PRIM_EXTRA_); do  # a sub-task's own flags must name one of every task's sub-tasks (a typo trains nothing)
+  i=${v#PRIM_EXTRA_}
+  for t in $TASKS; do
+    [[ "$i" =~ ^[0-9]+$ ]] && ((i < NSUB[$t])) || { echo "[reproduce] $v: $t has sub-tasks 0..$((NSUB[$t] - 1)), so '$i' is none of them" >&2; exit 2; }
+  done
+done
 T0=$(date +%s)
 mkdir -p "$OUT_DIR/logs"
 CARD=$(python -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu")')

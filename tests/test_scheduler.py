@@ -312,7 +312,31 @@ def test_reproduce_rejects_bad_settings_before_any_training(tmp_path):
                      ({"PRIM_SAVE_INTERVAL": "0"}, "PRIM_SAVE_INTERVAL must be a positive integer, got '0'"),
                      ({"PRIM_ITERATIONS": "0 -"}, "PRIM_ITERATIONS entry 0 is 0 (not trained) but "
                       f"{tmp_path / 'out'}/runs/car-leg-stairs/pipeline/subtask_0/ has no model_"),
+                     ({"STOP_AFTER": "scheduler"}, "STOP_AFTER must be empty or 'primitives', got 'scheduler'"),
+                     ({"PRIM_EXTRA_2": "--action-std 0.5"}, "PRIM_EXTRA_2: car-leg-stairs has sub-tasks 0..1, so '2' is none"),
                      ]:
     res = subprocess.run(["bash", script], capture_output=True, text=True, env={**env, **extra}, timeout=300)
     assert res.returncode == 2 and msg in res.stderr, (extra, res.stdout[-1000:], res.stderr[-1000:])
     assert not (tmp_path / "out" / "logs").exists()
+
+
+def test_detached_rejects_bad_input(tmp_path):
+  """scripts/detached.sh (reproduce.sh started detached, then polled): one task per run, a poll
+  needs a started run and a whole number of seconds, and a second run in the same directory is
+  refused rather than mixed with the first. Each gets exit status 2 and a message; nothing starts."""
+  script = os.path.join(ROOT, "scripts", "detached.sh")
+  res_dir = tmp_path / "res"
+  env = dict(os.environ, RES=str(res_dir))
+  for args, extra, msg in [(["run"], {"TASKS": "car-leg-stairs fly-walk-mount"}, "TASKS must name one task"),
+                           (["poll", "60"], {}, f"nothing started in {res_dir}"),
+                           (["poll", "ten"], {}, "poll SECONDS must be an integer, got 'ten'"),
+                           (["launch"], {}, "usage: bash scripts/detached.sh run | poll SECONDS")]:
+    res = subprocess.run(["bash", script, *args], capture_output=True, text=True, env={**env, **extra}, timeout=60)
+    assert res.returncode == 2 and msg in res.stderr, (args, res.stdout, res.stderr)
+    assert not (res_dir / "STARTED").exists()
+  res_dir.mkdir()
+  (res_dir / "STARTED").write_text("0\n")
+  res = subprocess.run(["bash", script, "run"], capture_output=True, text=True, env={**env, "TASKS": "car-leg-stairs"},
+                       timeout=60)
+  assert res.returncode == 2 and f"{res_dir} already holds a run" in res.stderr, res.stderr
+  assert not (res_dir / "detached.log").exists()

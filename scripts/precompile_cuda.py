@@ -8,7 +8,7 @@ MJWarp's first CUDA step, each time a fresh machine starts.
 
   python scripts/precompile_cuda.py --arch 90 --cache /tmp/cuda_cache -- \\
       train/primitive.py --task car-leg-stairs --subtask 1 --device cpu --num-envs 2 --max-iterations 1 --small
-  tar -cJf wcache.tar.xz -C /tmp/cuda_cache .        # then, on the GPU: tar -xJf ... -C $WARP_CACHE_PATH
+  tar -cJf wcache.tar.xz -C /tmp/cuda_cache .   # on the GPU: tar -xJf wcache.tar.xz -C $WARP_CACHE_PATH
 
 Run it once per entry point whose kernels the GPU run needs (the primitives, the scheduler, the
 evaluation); modules already in --cache are skipped. A module that fails to compile here (MJWarp's
@@ -84,7 +84,8 @@ def install_hook(arch: int, out_dir: str) -> dict:
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--arch", type=int, required=True, help="CUDA compute capability x 10, e.g. 90 (H100, H200)")
-  p.add_argument("--cache", required=True, help="kernel cache directory to fill (becomes WARP_CACHE_PATH on the GPU)")
+  p.add_argument("--cache", required=True, help="kernel cache directory to fill: the GPU machine's WARP_CACHE_PATH "
+                 "(the binaries go to its <warp version>/ subdirectory, where Warp looks)")
   p.add_argument("script", help="a Python script (path) run on the CPU, e.g. train/primitive.py")
   p.add_argument("args", nargs=argparse.REMAINDER, help="its arguments (include --device cpu)")
   a = p.parse_args(argv)
@@ -93,8 +94,12 @@ def main(argv=None) -> int:
   if not os.path.isfile(a.script):
     p.error(f"script {a.script!r} is not a file")
   args = a.args[1:] if a.args[:1] == ["--"] else a.args
-  os.makedirs(a.cache, exist_ok=True)
-  stats = install_hook(a.arch, os.path.abspath(a.cache))
+  import warp as wp
+
+  # Warp reads a WARP_CACHE_PATH through a subdirectory named for its version
+  out = os.path.join(os.path.abspath(a.cache), wp.config.version)
+  os.makedirs(out, exist_ok=True)
+  stats = install_hook(a.arch, out)
   sys.argv = [a.script, *args]
   sys.path.insert(0, os.path.dirname(os.path.abspath(a.script)))
   sys.path.insert(0, os.path.abspath(ROOT))
@@ -106,7 +111,7 @@ def main(argv=None) -> int:
   for f in stats["failed"]:
     print(f"[precompile_cuda] not compiled for sm_{a.arch}: {f}")
   print(f"[precompile_cuda] sm_{a.arch}: {stats['compiled']} modules compiled, {stats['cached']} already in "
-        f"{a.cache}, {len(stats['failed'])} failed ({stats['seconds']:.0f} s of NVRTC); the script exited with {code}")
+        f"{out}, {len(stats['failed'])} failed ({stats['seconds']:.0f} s of NVRTC); the script exited with {code}")
   return code
 
 

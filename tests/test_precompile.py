@@ -47,10 +47,16 @@ def test_precompile_cuda_writes_the_ids_a_cuda_launch_looks_up(tmp_path):
   assert "sm_90: 2 modules compiled, 0 already in" in res.stdout and "0 failed" in res.stdout, res.stdout
   ids = subprocess.run([sys.executable, str(toy), "ids"], capture_output=True, text=True, env=env, timeout=600)
   want = ids.stdout.split("IDS", 1)[1].split()
-  assert sorted(os.listdir(tmp_path / "cuda")) == sorted(want)
+  # where Warp itself looks when the GPU machine's WARP_CACHE_PATH is --cache
+  look = subprocess.run([sys.executable, "-c", "import warp as wp; wp.init(); print('DIR', wp.config.kernel_cache_dir)"],
+                        capture_output=True, text=True, env=dict(os.environ, WARP_CACHE_PATH=str(tmp_path / "cuda")),
+                        timeout=600)
+  cache = look.stdout.split("DIR", 1)[1].strip()
+  assert os.path.realpath(cache) != os.path.realpath(tmp_path / "cuda")  # Warp adds its version, which a flat cache misses
+  assert sorted(os.listdir(cache)) == sorted(want)
   for ident in want:
-    assert os.path.isfile(tmp_path / "cuda" / ident / f"{ident}.sm90.cubin")
-    assert os.path.isfile(tmp_path / "cuda" / ident / f"{ident}.meta")
+    assert os.path.isfile(os.path.join(cache, ident, f"{ident}.sm90.cubin"))
+    assert os.path.isfile(os.path.join(cache, ident, f"{ident}.meta"))
   again = subprocess.run([sys.executable, SCRIPT, "--arch", "90", "--cache", str(tmp_path / "cuda"), str(toy)],
                          capture_output=True, text=True, env=env, timeout=600)
   assert "sm_90: 0 modules compiled, 2 already in" in again.stdout, again.stdout

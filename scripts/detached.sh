@@ -3,9 +3,10 @@
 # commands and that may be taken back (a lent or preemptible machine, a cluster node): `run`
 # starts it detached (setsid) and returns at once; `poll SECONDS` waits for it at most that long,
 # prints each training's progress, and once it is done copies what should leave the machine into
-# $COLLECT: compact checkpoints (resumable with --resume), the ONNX hierarchy, the compare tables,
-# the logs and the Warp kernel cache (which spares the next machine of the same GPU architecture
-# its ~2-minute compile).
+# $COLLECT: compact checkpoints (resumable with --resume; export_onnx.py makes the ONNX hierarchy
+# from them), the compare tables, the logs and the Warp kernel cache (which spares the next
+# machine of the same GPU architecture its ~2-minute compile); it also says how many CUDA modules
+# this machine had to compile.
 #
 #   RES=/tmp/res TASKS=car-leg-stairs PRIM_SECONDS=900 bash scripts/detached.sh run
 #   RES=/tmp/res bash scripts/detached.sh poll 480     # again until it prints "[detached] done"
@@ -33,6 +34,8 @@ if [[ "$verb" == run ]]; then
     [[ -n "${WARP_CACHE_PATH:-}" ]] || { echo "[detached] WCACHE_TAR needs WARP_CACHE_PATH" >&2; exit 2; }
     mkdir -p "$WARP_CACHE_PATH" && tar -xJf "$WCACHE_TAR" -C "$WARP_CACHE_PATH" && echo "[detached] kernel cache unpacked"
   fi
+  # CUDA binaries already cached: poll reports how many this machine had to compile on top
+  [[ -n "${WARP_CACHE_PATH:-}" ]] && find "$WARP_CACHE_PATH" -name '*.cubin' -o -name '*.ptx' 2>/dev/null | sort > "$RES/cache_before"
   if [[ -n "${SEED_RUN:-}" ]]; then
     mkdir -p "$RES/runs/${tasks[0]}/pipeline" && cp -r "$SEED_RUN"/. "$RES/runs/${tasks[0]}/pipeline/"
   fi
@@ -98,8 +101,14 @@ if [[ "$verb" == poll ]]; then
   done
   tar -czf "$COLLECT/small.tgz" -C "$RES" logs detached.log $(cd "$RES" && ls -d runs/*/pipeline/*.json runs/*/pipeline/*.md \
     runs/*/pipeline/*/run.json 2>/dev/null)
-  [[ -d "$run/hierarchy" ]] && tar -czf "$COLLECT/hierarchy.tgz" -C "$run" hierarchy
+  # the ONNX hierarchy stays (a Tab. 5 control is ~9 MB of float32; export_onnx.py rebuilds it from the checkpoints)
+  [[ -d "$run/hierarchy" ]] && echo "[detached] exported: $(cd "$run/hierarchy" && du -sh -- * | tr '\t' ' ' | paste -sd ',')"
   [[ -f "$RES/wcache.tar.xz" ]] && cp "$RES/wcache.tar.xz" "$COLLECT/"
+  if [[ -f "$RES/cache_before" && -n "${WARP_CACHE_PATH:-}" ]]; then
+    find "$WARP_CACHE_PATH" -name '*.cubin' -o -name '*.ptx' 2>/dev/null | sort > "$RES/cache_after"
+    echo "[detached] CUDA modules compiled on this machine: $(comm -13 "$RES/cache_before" "$RES/cache_after" | wc -l)" \
+      "($(wc -l < "$RES/cache_before") were in the cache at the start)"
+  fi
   echo "[detached] done (rc $(cat "$RES/ALLDONE")); collected in $COLLECT: $(ls "$COLLECT" | paste -sd ' ')"
   [[ -f "$run/compare.md" ]] && cat "$run/compare.md"
   exit 0

@@ -24,6 +24,12 @@ set -uo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RES=${RES:-/tmp/l2r-detached}
 verb=${1:-}
+cuda_binaries() { find "$WARP_CACHE_PATH" \( -name '*.cubin' -o -name '*.ptx' \) 2>/dev/null | sort; }
+pack_dirs() {  # pack_dirs SRC PREFIX: one $COLLECT/PREFIX<dir>.tgz per directory under SRC (each under 16 MB)
+  for d in "$1"/*/; do
+    [[ -d "$d" ]] && tar -czf "$COLLECT/$2$(basename "$d").tgz" -C "$1" "$(basename "$d")"
+  done
+}
 
 if [[ "$verb" == run ]]; then
   [[ -e "$RES/STARTED" ]] && { echo "[detached] $RES already holds a run (remove it first)" >&2; exit 2; }
@@ -35,7 +41,7 @@ if [[ "$verb" == run ]]; then
     mkdir -p "$WARP_CACHE_PATH" && tar -xJf "$WCACHE_TAR" -C "$WARP_CACHE_PATH" && echo "[detached] kernel cache unpacked"
   fi
   # CUDA binaries already cached: poll reports how many this machine had to compile on top
-  [[ -n "${WARP_CACHE_PATH:-}" ]] && find "$WARP_CACHE_PATH" -name '*.cubin' -o -name '*.ptx' 2>/dev/null | sort > "$RES/cache_before"
+  [[ -n "${WARP_CACHE_PATH:-}" ]] && cuda_binaries > "$RES/cache_before"
   if [[ -n "${SEED_RUN:-}" ]]; then
     mkdir -p "$RES/runs/${tasks[0]}/pipeline" && cp -r "$SEED_RUN"/. "$RES/runs/${tasks[0]}/pipeline/"
   fi
@@ -81,31 +87,25 @@ if [[ "$verb" == poll ]]; then
   progress
   COLLECT=${COLLECT:-${OUT:-$RES/collect}}
   mkdir -p "$COLLECT"
+  run=$(ls -d "$RES"/runs/*/pipeline 2>/dev/null | head -n 1)  # run refuses more than one task
   if [[ ! -e "$RES/ALLDONE" ]]; then
-    if [[ "${PARTIAL:-0}" == 1 ]]; then  # the latest checkpoints so far, in case the machine is taken back
-      for d in "$RES"/runs/*/pipeline; do
-        rm -rf "$RES/partial" && python scripts/compact_checkpoint.py "$d" "$RES/partial" > /dev/null 2>&1
-      done
-      for d in "$RES"/partial/*/; do
-        [[ -d "$d" ]] && tar -czf "$COLLECT/partial_$(basename "$d").tgz" -C "$RES/partial" "$(basename "$d")"
-      done
+    if [[ "${PARTIAL:-0}" == 1 && -n "$run" ]]; then  # the latest checkpoints so far, in case the machine is taken back
+      rm -rf "$RES/partial" && python scripts/compact_checkpoint.py "$run" "$RES/partial" > /dev/null 2>&1
+      pack_dirs "$RES/partial" partial_
       echo "[detached] partial checkpoints: $(ls "$COLLECT" | paste -sd ' ')"
     fi
     echo "[detached] still running"; exit 0
   fi
-  run=$(ls -d "$RES"/runs/*/pipeline | head -n 1)
   cp "$RES/RESULTS.md" "$COLLECT/" 2>/dev/null
-  # one file per compact checkpoint (each under 16 MB), everything small in one tarball
-  for d in "$RES"/compact/*/; do
-    [[ -d "$d" ]] && tar -czf "$COLLECT/ckpt_$(basename "$d").tgz" -C "$RES/compact" "$(basename "$d")"
-  done
+  # one file per compact checkpoint, everything small in one tarball
+  pack_dirs "$RES/compact" ckpt_
   tar -czf "$COLLECT/small.tgz" -C "$RES" logs detached.log $(cd "$RES" && ls -d runs/*/pipeline/*.json runs/*/pipeline/*.md \
     runs/*/pipeline/*/run.json 2>/dev/null)
   # the ONNX hierarchy stays (a Tab. 5 control is ~9 MB of float32; export_onnx.py rebuilds it from the checkpoints)
   [[ -d "$run/hierarchy" ]] && echo "[detached] exported: $(cd "$run/hierarchy" && du -sh -- * | tr '\t' ' ' | paste -sd ',')"
   [[ -f "$RES/wcache.tar.xz" ]] && cp "$RES/wcache.tar.xz" "$COLLECT/"
   if [[ -f "$RES/cache_before" && -n "${WARP_CACHE_PATH:-}" ]]; then
-    find "$WARP_CACHE_PATH" -name '*.cubin' -o -name '*.ptx' 2>/dev/null | sort > "$RES/cache_after"
+    cuda_binaries > "$RES/cache_after"
     echo "[detached] CUDA modules compiled on this machine: $(comm -13 "$RES/cache_before" "$RES/cache_after" | wc -l)" \
       "($(wc -l < "$RES/cache_before") were in the cache at the start)"
   fi

@@ -52,7 +52,7 @@ if [[ "$verb" == run ]]; then
     bash scripts/reproduce.sh; rc=$?
     if [[ -n "${DIAG_SUBTASK:-}" ]]; then
       python scripts/evaluate.py --task "$t" --policy "$run" --mode primitive --subtask "$DIAG_SUBTASK" \
-        --start-subtask "$DIAG_SUBTASK" --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0} --json "$run/diag_subtask_$DIAG_SUBTASK.json" \
+        --start-subtask "$DIAG_SUBTASK" --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0 1 2} --json "$run/diag_subtask_$DIAG_SUBTASK.json" \
         > "$OUT_DIR/logs/diag.log" 2>&1 || echo "[detached] the diagnostic evaluation failed"
     fi
     if [[ $rc == 0 && "${EXPORT:-1}" == 1 && "${STOP_AFTER:-}" != primitives ]]; then

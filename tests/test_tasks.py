@@ -18,6 +18,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
        "wheel-fly-swim"]
 ROLL_LOCKED = os.path.join(ROOT, "examples", "car_leg_stairs_roll_locked.py")  # a task file of one's own
+WHEEL_WALKER = os.path.join(ROOT, "examples", "car_leg_stairs_wheel_walker.py")
 
 
 def test_registry():
@@ -60,6 +61,11 @@ def test_a_task_file_of_ones_own(tmp_path):
   meta = json.loads((tmp_path / t.id / "w" / "subtask_1" / "onnx" / "primitive.json").read_text())
   locked = {j for j, m in zip(meta["lockable_joints"], meta["deterministic_configuration"]["mask"]) if m}
   assert locked == set(mine) == {f"{leg}_{j}" for leg in ("fl", "fr", "rl", "rr") for j in ("roll", "steer", "wheel")}
+  # the other example keeps the wheels driven: only the four steering joints are locked, straight
+  ww = get_task(WHEEL_WALKER)
+  assert ww.id == "car-leg-stairs-wheel-walker" and list_tasks() == ALL
+  assert ww.subtasks[1].expert.locks == {f"{leg}_steer": 0.0 for leg in ("fl", "fr", "rl", "rr")}
+  assert ww.subtasks[0] == t.subtasks[0] and ww.map == t.map and ww.subtasks[1].curriculum == t.subtasks[1].curriculum
 
 
 @pytest.mark.parametrize("task_id", ALL)

@@ -51,12 +51,16 @@ def _locks(**angles) -> dict:
 
 # car: limbs rigid and straight, wheels driven
 CAR = Configuration("car", _locks(pitch=0.0, roll=0.0, knee=0.0, steer=0.0))
-# walker: wheels and steering locked, each leg steps with pitch, roll and knee (12 joints). The
-# first registered walker also locked the roll at -30 deg; the knee alone then lifts a wheel
-# 0.49 m against the 0.4 m riser, and on the GPU (RESULTS.md, 2026-12-15) it never got past the
-# first riser at full height, where the roll-free one did (examples/car_leg_stairs_roll_locked.py
-# keeps the other one as a task file)
-WALKER = Configuration("walker", {**_locks(steer=0.0), **{f"{l}_wheel": 0.0 for l in ("fl", "fr", "rl", "rr")}})
+# stairs: the stair climber keeps its wheels driven and locks only the steering (straight ahead):
+# 16 joints (pitch, roll, knee, wheel per leg), so it rolls up to a riser and pushes against it
+# while a leg lifts its wheel onto the tread. Earlier walkers locked the wheels too and climbed on
+# 12 leg joints with the tires as feet (examples/car_leg_stairs_legged_walker.py; with the roll
+# locked at -30 deg as well, examples/car_leg_stairs_roll_locked.py). Side by side on one H200
+# (RESULTS.md, 2026-12-16: 600 s each, 4096 worlds, curriculum on), this one got the curriculum to
+# 0.32 where the legged walkers fell back to 0.04, and from the stairs' start at full height it
+# climbs: median S 0.531 (x = 100.4, one tread up), against 0.519-0.524 for the legged walkers
+# and the car's 0.526 (stopped at the first riser)
+WALKER = Configuration("stair-climber", _locks(steer=0.0))
 # narrow lane: legs folded up under the torso (roll and knee), wheels driven
 FOLDED = Configuration("folded-car", _locks(pitch=0.0, roll=deg(-75), knee=deg(75), steer=0.0))
 

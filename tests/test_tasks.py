@@ -18,7 +18,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
        "wheel-fly-swim"]
 ROLL_LOCKED = os.path.join(ROOT, "examples", "car_leg_stairs_roll_locked.py")  # a task file of one's own
-WHEEL_WALKER = os.path.join(ROOT, "examples", "car_leg_stairs_wheel_walker.py")
+LEGGED = os.path.join(ROOT, "examples", "car_leg_stairs_legged_walker.py")
 
 
 def test_registry():
@@ -39,8 +39,16 @@ def test_a_task_file_of_ones_own(tmp_path):
   t = get_task(ROLL_LOCKED)
   assert t.id == "car-leg-stairs-roll-locked" and get_task(t.id) is t and get_task(ROLL_LOCKED + ":TASK") is t
   assert list_tasks() == ALL
-  base, mine = get_task("car-leg-stairs").subtasks[1].expert.locks, t.subtasks[1].expert.locks
-  rolls = {f"{leg}_roll": math.radians(-30 if leg.endswith("l") else 30) for leg in ("fl", "fr", "rl", "rr")}
+  # the registered stair climber locks only the steering; the legged walker (the other example)
+  # the wheels too, and this one the hip rolls on top of that
+  legs = ("fl", "fr", "rl", "rr")
+  assert get_task("car-leg-stairs").subtasks[1].expert.locks == {f"{leg}_steer": 0.0 for leg in legs}
+  legged = get_task(LEGGED)
+  assert legged.id == "car-leg-stairs-legged-walker" and list_tasks() == ALL
+  assert legged.subtasks[1].expert.locks == {f"{leg}_{j}": 0.0 for leg in legs for j in ("steer", "wheel")}
+  assert legged.subtasks[0] == t.subtasks[0] and legged.map == t.map and legged.subtasks[1].curriculum == t.subtasks[1].curriculum
+  base, mine = legged.subtasks[1].expert.locks, t.subtasks[1].expert.locks
+  rolls = {f"{leg}_roll": math.radians(-30 if leg.endswith("l") else 30) for leg in legs}
   assert set(mine) - set(base) == set(rolls) and all(mine[k] == pytest.approx(a) for k, a in rolls.items())
   assert all(mine[k] == base[k] for k in base) and t.subtasks[0] == get_task("car-leg-stairs").subtasks[0]
   (tmp_path / "two.py").write_text("from tasks.car_leg import NARROW, STAIRS\n")
@@ -61,11 +69,6 @@ def test_a_task_file_of_ones_own(tmp_path):
   meta = json.loads((tmp_path / t.id / "w" / "subtask_1" / "onnx" / "primitive.json").read_text())
   locked = {j for j, m in zip(meta["lockable_joints"], meta["deterministic_configuration"]["mask"]) if m}
   assert locked == set(mine) == {f"{leg}_{j}" for leg in ("fl", "fr", "rl", "rr") for j in ("roll", "steer", "wheel")}
-  # the other example keeps the wheels driven: only the four steering joints are locked, straight
-  ww = get_task(WHEEL_WALKER)
-  assert ww.id == "car-leg-stairs-wheel-walker" and list_tasks() == ALL
-  assert ww.subtasks[1].expert.locks == {f"{leg}_steer": 0.0 for leg in ("fl", "fr", "rl", "rr")}
-  assert ww.subtasks[0] == t.subtasks[0] and ww.map == t.map and ww.subtasks[1].curriculum == t.subtasks[1].curriculum
 
 
 @pytest.mark.parametrize("task_id", ALL)

@@ -340,3 +340,33 @@ def test_detached_rejects_bad_input(tmp_path):
                        timeout=60)
   assert res.returncode == 2 and f"{res_dir} already holds a run" in res.stderr, res.stderr
   assert not (res_dir / "detached.log").exists()
+
+
+def test_side_by_side_rejects_bad_input(tmp_path):
+  """scripts/side_by_side.sh (variants of one primitive trained side by side, then evaluated):
+  a verb and a positive whole number of seconds, at least one variant, plain unique names, a task
+  and a sub-task index each, and a poll needs a launch; a second launch in the same directory is
+  refused. Each gets exit status 2 and a message naming the value; nothing starts."""
+  script = os.path.join(ROOT, "scripts", "side_by_side.sh")
+  ab = tmp_path / "ab"
+  env = dict(os.environ, AB=str(ab))
+  ok = "a:car-leg-stairs:1:"
+  for args, variants, msg in [(["train", "60"], ok, "usage: bash scripts/side_by_side.sh launch SECONDS | poll SECONDS"),
+                              (["launch", "0"], ok, "launch SECONDS must be a positive integer, got '0'"),
+                              (["launch", "ten"], ok, "launch SECONDS must be a positive integer, got 'ten'"),
+                              (["launch", "60"], "", "VARIANTS is empty"),
+                              (["launch", "60"], "a b:car-leg-stairs:1:", "variant name must be a plain word"),
+                              (["launch", "60"], f"{ok};a:car-leg-stairs:0:", "variant name 'a' is given twice"),
+                              (["launch", "60"], "a::1:", "variant 'a' names no task"),
+                              (["launch", "60"], "a:car-leg-stairs:one:", "SUBTASK must be a sub-task index, got 'one'"),
+                              (["poll", "60"], ok, f"nothing launched in {ab}")]:
+    res = subprocess.run(["bash", script, *args], capture_output=True, text=True, env={**env, "VARIANTS": variants},
+                         timeout=60)
+    assert res.returncode == 2 and msg in res.stderr, (args, variants, res.stdout, res.stderr)
+    assert not (ab / "STARTED").exists()
+  ab.mkdir()
+  (ab / "STARTED").write_text("0\n")
+  res = subprocess.run(["bash", script, "launch", "60"], capture_output=True, text=True, env={**env, "VARIANTS": ok},
+                       timeout=60)
+  assert res.returncode == 2 and f"{ab} already holds a comparison" in res.stderr, res.stderr
+  assert not (ab / "logs").exists()

@@ -13,12 +13,8 @@ parameters) is the registered task's.
 
 import dataclasses
 
-from l2r_warp.task import Configuration
 from tasks import car_leg
-
-WHEELS = {f"{leg}_wheel": 0.0 for leg in ("fl", "fr", "rl", "rr")}
-WALKER = Configuration("legged-walker", {**car_leg.WALKER.locks, **WHEELS})
 
 plane, stairs = car_leg.STAIRS.subtasks
 TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-legged-walker",
-                           subtasks=[plane, dataclasses.replace(stairs, expert=WALKER)])
+                           subtasks=[plane, dataclasses.replace(stairs, expert=car_leg.LEGGED_WALKER)])

@@ -85,8 +85,8 @@ for name in open(os.path.join(ab, "VARIANTS")).read().split():
   s = np.array([x for v in d["seeds"].values() for x in v["S"]], float)
   past = f", {np.mean(s > float(thr)):.3f} of them past S {thr}" if thr else ""
   print(f"  {name}: median S {d['median_S']:.4f} (std across seeds {d['std_S_across_seeds']:.4f}; {s.size} episodes: "
-        f"p75 {np.quantile(s, .75):.4f}, p90 {np.quantile(s, .9):.4f}, max {s.max():.4f}{past}); x median "
-        f"{np.median(s) * d['L_map']:.2f} m; {d['device']}")
+        f"p75 {np.quantile(s, .75):.4f}, p90 {np.quantile(s, .9):.4f}, max {s.max():.4f}{past}); median "
+        f"{np.median(s) * d['L_map']:.2f} m from the map's start; {d['device']}")
 PY
 COLLECT=${COLLECT:-${OUT:-$AB/collect}}
 mkdir -p "$COLLECT" && tar -czf "$COLLECT/side_by_side.tgz" -C "$AB" logs VARIANTS

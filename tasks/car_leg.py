@@ -61,6 +61,8 @@ CAR = Configuration("car", _locks(pitch=0.0, roll=0.0, knee=0.0, steer=0.0))
 # climbs: median S 0.531 (x = 100.4, one tread up), against 0.519-0.524 for the legged walkers
 # and the car's 0.526 (stopped at the first riser)
 WALKER = Configuration("stair-climber", _locks(steer=0.0))
+# the legged walker of the examples: the wheels locked as well (the tires as feet)
+LEGGED_WALKER = Configuration("legged-walker", {**WALKER.locks, **{f"{l}_wheel": 0.0 for l in ("fl", "fr", "rl", "rr")}})
 # narrow lane: legs folded up under the torso (roll and knee), wheels driven
 FOLDED = Configuration("folded-car", _locks(pitch=0.0, roll=deg(-75), knee=deg(75), steer=0.0))
 

@@ -11,6 +11,8 @@
   once: R = R_locomotion - R_penalty.
 - `CategoricalDistribution`: the discrete distribution rsl-rl 5.5 lacks, resolved by name.
 - `HeuristicScheduler`: the ablation's rule, the primitive of the sub-terrain ahead.
+- `imitate_heuristic`: an optional warm start of the scheduler's PPO from the heuristic's
+  choices (behaviour cloning) and returns (the critic), instead of a uniform first policy.
 """
 
 from __future__ import annotations
@@ -300,6 +302,110 @@ class HeuristicScheduler:
     x = self.env.env.sim.qpos[:, 0] + self.lookahead
     idx = (torch.searchsorted(self.starts, x, right=True) - 1).clamp(min=0)
     return self.table[self.order[idx]].float().unsqueeze(-1)
+
+
+# ---------------------------------------------------------------------------------- warm start
+@torch.no_grad()
+def heuristic_rollout(senv: SchedulerEnv, decisions: int, heuristic: HeuristicScheduler | None = None) -> dict:
+  """`decisions` macro steps of the heuristic scheduler from `senv`'s current state (its worlds
+  restart at the map's start as usual). Returns the policy observations it decided on [T, N, D],
+  the observation after the last step [N, D], its choices [T, N] (long), rewards, dones and
+  time-outs [T, N]."""
+  if decisions < 1:
+    raise ValueError(f"decisions must be >= 1, got {decisions}")
+  h = heuristic or HeuristicScheduler(senv)
+  out = {k: [] for k in ("obs", "actions", "rewards", "dones", "time_outs")}
+  o = senv.get_observations()
+  for _ in range(decisions):
+    a = h(o)
+    out["obs"].append(o["policy"].clone())
+    out["actions"].append(a.view(-1).long())
+    o, r, d, ex = senv.step(a)
+    out["rewards"].append(r.float())
+    out["dones"].append(d.bool())
+    out["time_outs"].append(ex["time_outs"].bool())
+  res = {k: torch.stack(v) for k, v in out.items()}
+  res["last_obs"] = o["policy"].clone()
+  return res
+
+
+def _value_targets(values: torch.Tensor, last: torch.Tensor, data: dict, gamma: float, lam: float) -> torch.Tensor:
+  """PPO's (rsl-rl's) return targets for values [T, N] of the observations, `last` [N] of the one
+  after: a time-out bootstraps with the value of the state it ended in, GAE(lambda) backwards."""
+  rew = data["rewards"] + gamma * values * data["time_outs"].float()
+  not_term = 1.0 - data["dones"].float()
+  adv = torch.zeros_like(last)
+  ret = torch.empty_like(values)
+  for t in reversed(range(values.shape[0])):
+    nxt = last if t == values.shape[0] - 1 else values[t + 1]
+    delta = rew[t] + not_term[t] * gamma * nxt - values[t]
+    adv = delta + not_term[t] * gamma * lam * adv
+    ret[t] = adv + values[t]
+  return ret
+
+
+def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20, value_rounds: int = 5,
+                      lr: float = 1e-3, label_smoothing: float = 0.05, batch_size: int = 8192, seed: int = 0) -> dict:
+  """Warm start of the scheduler's PPO `alg` (not in the paper, which starts from a uniform
+  choice that switches at every other decision): `decisions` macro steps of the heuristic
+  scheduler, then behaviour cloning of its choices into the actor's logits (cross-entropy with
+  `label_smoothing`: the fitted policy keeps the heuristic's choice with probability
+  1 - eps + eps / K, so PPO still explores other switch points) and a fit of the critic to
+  PPO's own return targets of the heuristic's rewards (`value_rounds` rounds of GAE targets
+  from the critic so far, so the first PPO updates see advantages, not returns). The
+  observation normalisers learn the rollouts first. Returns what was fitted: samples, accuracy
+  (argmax = heuristic, overall and per choice), mean probability of the heuristic's choice,
+  the critic's RMSE against its final targets and their standard deviation."""
+  for name, v, lo in (("epochs", epochs, 1), ("value_rounds", value_rounds, 0), ("batch_size", batch_size, 1)):
+    if int(v) < lo:
+      raise ValueError(f"{name} must be >= {lo}, got {v}")
+  if not 0.0 <= label_smoothing < 1.0:
+    raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing}")
+  data = heuristic_rollout(senv, decisions)
+  T, N, D = data["obs"].shape
+  X = data["obs"].reshape(T * N, D).to(alg.device)
+  y = data["actions"].reshape(-1).to(alg.device)
+  actor, critic = alg.actor, alg.critic
+  actor.train(), critic.train()
+  for m in (actor, critic):
+    m.update_normalization(TensorDict({"policy": torch.cat([X, data["last_obs"].to(alg.device)])},
+                                      batch_size=[X.shape[0] + N], device=alg.device))
+  td = lambda x: TensorDict({"policy": x}, batch_size=[x.shape[0]], device=alg.device)  # noqa: E731
+  logits = lambda x: actor.mlp(actor.get_latent(td(x)))  # noqa: E731
+  values = lambda x: critic(td(x)).view(-1)  # noqa: E731
+  gen = torch.Generator(device="cpu").manual_seed(seed)
+
+  def fit(params, loss_fn, n_epochs):
+    opt = torch.optim.Adam(params, lr=lr)
+    for _ in range(n_epochs):
+      for idx in torch.randperm(X.shape[0], generator=gen).split(batch_size):
+        idx = idx.to(alg.device)
+        loss = loss_fn(idx)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+  ce = nn.CrossEntropyLoss(label_smoothing=label_smoothing)
+  fit(actor.parameters(), lambda i: ce(logits(X[i]), y[i]), epochs)
+  targets = None
+  for _ in range(value_rounds):
+    with torch.no_grad():
+      v = values(X).view(T, N)
+      last = values(data["last_obs"].to(alg.device))
+      targets = _value_targets(v, last, {k: data[k].to(alg.device) for k in ("rewards", "dones", "time_outs")},
+                               alg.gamma, alg.lam).reshape(-1)
+    fit(critic.parameters(), lambda i: ((values(X[i]) - targets[i]) ** 2).mean(), epochs)
+  with torch.no_grad():
+    lg = logits(X)
+    pred = lg.argmax(-1)
+    p_choice = torch.softmax(lg, -1).gather(1, y[:, None]).mean()
+    per_choice = {int(k): (pred[y == k] == k).float().mean().item() for k in torch.unique(y).tolist()}
+    out = {"samples": int(X.shape[0]), "accuracy": (pred == y).float().mean().item(), "accuracy_per_choice": per_choice,
+           "p_heuristic_choice": p_choice.item(), "label_smoothing": float(label_smoothing)}
+    if targets is not None:
+      out["value_rmse"] = (values(X) - targets).pow(2).mean().sqrt().item()
+      out["value_target_std"] = targets.std().item() if targets.numel() > 1 else 0.0
+  return out
 
 
 def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_interval: int = 50,

@@ -123,19 +123,70 @@ def test_heuristic_picks_the_primitive_of_the_terrain_ahead():
   assert h().view(-1).tolist() == [0.0, 1.0]
 
 
+def test_value_targets_are_ppo_returns():
+  """_value_targets is rsl-rl's return: with lambda = 1 and zero values, the discounted reward sum
+  plus gamma^k times the value after the window; a time-out bootstraps with the value of the state
+  it ended in and cuts the sum there; a crash cuts it with nothing."""
+  from l2r_warp.scheduler import _value_targets
+
+  g = 0.9
+  r = torch.tensor([[1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.0, 3.0, 3.0]])  # [T, N]: world 0 runs on, 1 times out, 2 crashes
+  dones = torch.tensor([[0, 0, 0], [0, 1, 1], [0, 0, 0]], dtype=torch.bool)
+  touts = torch.tensor([[0, 0, 0], [0, 1, 0], [0, 0, 0]], dtype=torch.bool)
+  v = torch.tensor([[0.0, 0.0, 0.0], [0.0, 5.0, 5.0], [0.0, 0.0, 0.0]])
+  last = torch.tensor([10.0, 10.0, 10.0])
+  ret = _value_targets(v, last, {"rewards": r, "dones": dones, "time_outs": touts}, g, 1.0)
+  assert ret[:, 0].tolist() == pytest.approx([1 + 2 * g + 3 * g**2 + 10 * g**3, 2 + 3 * g + 10 * g**2, 3 + 10 * g])
+  assert ret[1, 1].item() == pytest.approx(2 + g * 5) and ret[0, 1].item() == pytest.approx(1 + g * (2 + g * 5))
+  assert ret[1, 2].item() == pytest.approx(2) and ret[0, 2].item() == pytest.approx(1 + g * 2)
+  assert ret[2].tolist() == pytest.approx([3 + 10 * g] * 3)
+
+
+def test_warm_start_imitates_the_heuristic():
+  """imitate_heuristic: world 0 on the plane, world 1 2.5 m before the lane (within the heuristic's
+  lookahead of the lane sub-task's start); the heuristic picks 0 and 1 at every decision.
+  After behaviour cloning the actor picks the same, with the label-smoothed cross-entropy's
+  minimiser as its probability (1 - eps + eps / K = 0.975 for eps 0.05, K 2), and the critic
+  fits PPO's return targets of the heuristic's rewards."""
+  from l2r_warp.runner import SchedulerRunner
+  from l2r_warp.scheduler import imitate_heuristic, scheduler_train_cfg
+
+  s = _sched(interval=3, penalty=1.0)
+  e = s.env
+  q = e.sim.qpos.clone()
+  q[1, 0] = e._subtask_x[1].item() + 0.5
+  e.sim.reset(qpos=q)
+  runner = SchedulerRunner(s, scheduler_train_cfg(2, num_steps_per_env=2, hidden=(64, 64)), log_dir=None, device="cpu")
+  torch.manual_seed(0)
+  fit = imitate_heuristic(runner.alg, s, decisions=4, epochs=300, value_rounds=3, lr=3e-3)
+  assert fit["samples"] == 8 and fit["accuracy"] == 1.0 and fit["accuracy_per_choice"] == {0: 1.0, 1: 1.0}
+  assert abs(fit["p_heuristic_choice"] - 0.975) < 0.01, fit
+  assert fit["value_target_std"] > 0 and fit["value_rmse"] < 0.05 * fit["value_target_std"], fit
+  # the fitted actor, as PPO will run it (deterministic output): the heuristic's choices at these states
+  obs = s.get_observations()
+  assert runner.alg.actor(obs).view(-1).tolist() == [0.0, 1.0]
+  with pytest.raises(ValueError, match="label_smoothing must be in"):
+    imitate_heuristic(runner.alg, s, decisions=1, label_smoothing=1.0)
+  with pytest.raises(ValueError, match="decisions must be >= 1"):
+    imitate_heuristic(runner.alg, s, decisions=0)
+
+
 def test_tiny_pipeline_and_evaluation(tmp_path):
   import numpy as np
 
   env = dict(os.environ, PYTHONPATH=ROOT)
   run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
          "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
-         "--log-dir", str(tmp_path), "--run-name", "p", "--compare", "--eval-episodes", "2", "--eval-seeds", "0",
+         "--log-dir", str(tmp_path), "--run-name", "p", "--scheduler-init", "heuristic",
+         "--scheduler-init-decisions", "2", "--compare", "--eval-episodes", "2", "--eval-seeds", "0",
          "--eval-seconds", "0.36"]
   res = subprocess.run(run, capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
   rd = tmp_path / "car-leg-narrow" / "p"
   assert (rd / "subtask_0" / "model_0.pt").exists() and (rd / "subtask_1" / "model_0.pt").exists()
   assert (rd / "scheduler" / "model_0.pt").exists()
+  warm = json.loads((rd / "scheduler" / "warm_start.json").read_text())  # --scheduler-init heuristic
+  assert warm["decisions"] == 2 and warm["samples"] == 2 * 2 and 0 <= warm["accuracy"] <= 1
   sd = torch.load(rd / "scheduler" / "model_0.pt", map_location="cpu", weights_only=False)["actor_state_dict"]
   assert sd[[k for k in sd if k.endswith("weight")][-1]].shape[0] == 2  # K = 2 logits
   for mode in ("hierarchy", "heuristic", "primitive"):
@@ -232,6 +283,14 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--num-envs", "-1"],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "positive integer" in res.stderr
+  for flags, msg in ((["--init", "heuristic", "--resume"], "--resume continues one"),
+                     (["--init-decisions", "3"], "needs --init heuristic")):
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
+                          "--primitives", str(tmp_path), *flags], capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 2 and msg in res.stderr, res.stderr
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--scheduler-init-decisions", "3"],
+                       capture_output=True, text=True, env=env, timeout=120)
+  assert res.returncode == 2 and "--scheduler-init-decisions 3 needs --scheduler-init heuristic" in res.stderr, res.stderr
 
 
 def test_exported_hierarchy_runs_without_torch_models(tmp_path):
@@ -340,6 +399,35 @@ def test_detached_rejects_bad_input(tmp_path):
                        timeout=60)
   assert res.returncode == 2 and f"{res_dir} already holds a run" in res.stderr, res.stderr
   assert not (res_dir / "detached.log").exists()
+
+
+def test_detached_partial_poll_returns_finished_results(tmp_path):
+  """A PARTIAL poll of a run still going (the export, say) prints the compare table and the
+  diagnostic evaluation's medians once they exist and packs them with the logs into
+  partial_small.tgz: a lease that ends before the run still brings its numbers back."""
+  import tarfile
+
+  res_dir, collect = tmp_path / "res", tmp_path / "collect"
+  run = res_dir / "runs" / "car-leg-stairs" / "pipeline"
+  (run / "scheduler").mkdir(parents=True)
+  (res_dir / "logs").mkdir()
+  (res_dir / "logs" / "export.log").write_text("exporting\n")
+  (res_dir / "detached.log").write_text("")
+  (res_dir / "STARTED").write_text("0\n")
+  (run / "compare.md").write_text("| car-leg-stairs | median S |\n| hierarchy | 0.5400 |\n")
+  (run / "compare.json").write_text("{}")
+  (run / "scheduler" / "run.json").write_text("{}")
+  (run / "diag_subtask_1.json").write_text(json.dumps({"median_S": 0.531, "std_S_across_seeds": 0.002,
+                                                       "seeds": {"0": {"median_S": 0.53}, "1": {"median_S": 0.532}}}))
+  env = dict(os.environ, RES=str(res_dir), COLLECT=str(collect), PARTIAL="1")
+  res = subprocess.run(["bash", os.path.join(ROOT, "scripts", "detached.sh"), "poll", "0"], capture_output=True,
+                       text=True, env=env, timeout=120)
+  assert res.returncode == 0 and "[detached] still running" in res.stdout, res.stdout + res.stderr
+  assert "| hierarchy | 0.5400 |" in res.stdout and "diag diag_subtask_1.json median S 0.531" in res.stdout, res.stdout
+  with tarfile.open(collect / "partial_small.tgz") as t:
+    names = set(t.getnames())
+  assert {"logs/export.log", "runs/car-leg-stairs/pipeline/compare.md", "runs/car-leg-stairs/pipeline/compare.json",
+          "runs/car-leg-stairs/pipeline/diag_subtask_1.json", "runs/car-leg-stairs/pipeline/scheduler/run.json"} <= names
 
 
 def test_side_by_side_rejects_bad_input(tmp_path):

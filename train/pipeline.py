@@ -27,6 +27,9 @@ def main(argv=None) -> int:
   p.add_argument("--scheduler-max-seconds", type=positive_float, default=None,
                  help="time budget of the scheduler's training (default: --max-seconds, which bounds each primitive)")
   p.add_argument("--interval", type=positive, default=None)
+  import scheduler as sched_cli
+
+  sched_cli.add_init_args(p, prefix="scheduler-")
   p.add_argument("--switch-penalty", type=float, default=None)
   p.add_argument("--no-eps-greedy", action="store_true")
   p.add_argument("--no-stage-opt", action="store_true")
@@ -44,8 +47,8 @@ def main(argv=None) -> int:
   args = p.parse_args(argv)
   task = resolve_task(p, args)
   args.resume = False
+  sched_cli.check_init_args(p, args, prefix="scheduler-")
   import primitive as prim_cli
-  import scheduler as sched_cli
 
   run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
   prim_cli.train_all(args, task, run_dir, range(len(task.subtasks)))

@@ -28,14 +28,35 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--switch-penalty", type=float, default=None)
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   p.add_argument("--resume", action="store_true")
+  add_init_args(p)
   return p
+
+
+def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
+  """The scheduler's first policy; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
+  from l2r_warp.cli import positive
+
+  p.add_argument(f"--{prefix}init", dest="init", choices=["uniform", "heuristic"], default="uniform",
+                 help="the scheduler's first policy: uniform (the paper's: every choice equally likely) or "
+                      "heuristic (a warm start: behaviour cloning of the heuristic scheduler's choices and a "
+                      "critic fitted to its returns, before PPO)")
+  p.add_argument(f"--{prefix}init-decisions", dest="init_decisions", type=positive, default=None,
+                 help="with --init heuristic: decisions (per world) of the heuristic to learn from "
+                      "(default: two episodes)")
+
+
+def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
+  if args.init == "heuristic" and getattr(args, "resume", False):
+    p.error(f"--{prefix}init heuristic starts a new scheduler and --resume continues one: pass one of them")
+  if args.init_decisions is not None and args.init != "heuristic":
+    p.error(f"--{prefix}init-decisions {args.init_decisions} needs --{prefix}init heuristic (got {args.init})")
 
 
 def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   import torch
 
   from l2r_warp.runner import SchedulerRunner, check_ranks_agree, rank_layout
-  from l2r_warp.scheduler import make_scheduler_env, scheduler_train_cfg
+  from l2r_warp.scheduler import imitate_heuristic, make_scheduler_env, scheduler_train_cfg
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed)
@@ -50,6 +71,22 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
       print(f"resuming from {runner.resume(out_dir)}")
     except (ValueError, FileNotFoundError) as e:
       raise SystemExit(str(e)) from None
+  if getattr(args, "init", "uniform") == "heuristic":
+    decisions = args.init_decisions or 2 * senv.max_episode_length
+    t = time.time()
+    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed)
+    fit.update(decisions=decisions, seconds=round(time.time() - t, 1))
+    print(f"[scheduler] warm start from the heuristic: {fit['samples']} decisions in {fit['seconds']} s, "
+          f"accuracy {fit['accuracy']:.3f} (per choice {fit['accuracy_per_choice']}), p of its choice "
+          f"{fit['p_heuristic_choice']:.3f}, critic RMSE {fit.get('value_rmse', float('nan')):.3g} "
+          f"(targets' std {fit.get('value_target_std', float('nan')):.3g})")
+    if rank == 0:
+      import json
+
+      tmp = os.path.join(out_dir, f"warm_start.json.tmp-{os.getpid()}")
+      with open(tmp, "w") as f:
+        json.dump(fit, f, indent=1)
+      os.replace(tmp, os.path.join(out_dir, "warm_start.json"))
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, it0 = time.time(), runner.current_learning_iteration
   runner.learn(args.max_iterations)
@@ -68,6 +105,7 @@ def main(argv=None) -> int:
   from l2r_warp.cli import resolve_task
 
   task = resolve_task(parser, args)
+  check_init_args(parser, args)
   if not os.path.isdir(args.primitives):
     parser.error(f"--primitives {args.primitives!r} is not a directory")
   out = os.path.join(args.log_dir, task.id, args.run_name, "scheduler") if args.run_name else os.path.join(

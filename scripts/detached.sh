@@ -18,13 +18,25 @@
 # into the pipeline first, e.g. for PRIM_ITERATIONS="0 -" with --resume), DIAG_SUBTASK (a sub-task
 # index: that primitive is also evaluated from its own segment's start, e.g. 1 for the stairs
 # walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
-# that ends before the run also packs the latest checkpoints so far, partial_<dir>.tgz), and every
+# that ends before the run also packs the latest checkpoints so far, partial_<dir>.tgz, with the logs and
+# the results finished so far in partial_small.tgz, and prints those results), and every
 # setting of scripts/reproduce.sh (TASKS names one task here; STOP_AFTER=primitives).
 set -uo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RES=${RES:-/tmp/l2r-detached}
 verb=${1:-}
 cuda_binaries() { find "$WARP_CACHE_PATH" \( -name '*.cubin' -o -name '*.ptx' \) 2>/dev/null | sort; }
+pack_small() {  # pack_small FILE: the logs and every small result so far (JSON, markdown) in one tarball
+  tar -czf "$1" -C "$RES" logs detached.log $(cd "$RES" && ls -d runs/*/pipeline/*.json runs/*/pipeline/*.md \
+    runs/*/pipeline/*/*.json 2>/dev/null) 2>/dev/null
+}
+results() {  # print what has been measured so far: the compare table, the diagnostic evaluation's medians
+  [[ -n "$1" && -f "$1/compare.md" ]] && cat "$1/compare.md"
+  for j in "$1"/diag_subtask_*.json; do
+    [[ -f "$j" ]] && python -c "import json,sys; d=json.load(open(sys.argv[1])); print('[detached] diag', sys.argv[1].rsplit('/',1)[-1], \
+'median S', d['median_S'], 'std across seeds', d['std_S_across_seeds'], 'per seed', {k: v['median_S'] for k, v in d['seeds'].items()})" "$j"
+  done
+}
 pack_dirs() {  # pack_dirs SRC PREFIX: one $COLLECT/PREFIX<dir>.tgz per directory under SRC (each under 16 MB)
   for d in "$1"/*/; do
     [[ -d "$d" ]] && tar -czf "$COLLECT/$2$(basename "$d").tgz" -C "$1" "$(basename "$d")"
@@ -92,15 +104,16 @@ if [[ "$verb" == poll ]]; then
     if [[ "${PARTIAL:-0}" == 1 && -n "$run" ]]; then  # the latest checkpoints so far, in case the machine is taken back
       rm -rf "$RES/partial" && python scripts/compact_checkpoint.py "$run" "$RES/partial" > /dev/null 2>&1
       pack_dirs "$RES/partial" partial_
+      pack_small "$COLLECT/partial_small.tgz"  # the results finished so far, should the machine go before the end
       echo "[detached] partial checkpoints: $(ls "$COLLECT" | paste -sd ' ')"
+      results "$run"
     fi
     echo "[detached] still running"; exit 0
   fi
   cp "$RES/RESULTS.md" "$COLLECT/" 2>/dev/null
   # one file per compact checkpoint, everything small in one tarball
   pack_dirs "$RES/compact" ckpt_
-  tar -czf "$COLLECT/small.tgz" -C "$RES" logs detached.log $(cd "$RES" && ls -d runs/*/pipeline/*.json runs/*/pipeline/*.md \
-    runs/*/pipeline/*/run.json 2>/dev/null)
+  pack_small "$COLLECT/small.tgz"
   # the ONNX hierarchy stays (a Tab. 5 control is ~9 MB of float32; export_onnx.py rebuilds it from the checkpoints)
   [[ -d "$run/hierarchy" ]] && echo "[detached] exported: $(cd "$run/hierarchy" && du -sh -- * | tr '\t' ' ' | paste -sd ',')"
   [[ -f "$RES/wcache.tar.xz" ]] && cp "$RES/wcache.tar.xz" "$COLLECT/"
@@ -110,7 +123,7 @@ if [[ "$verb" == poll ]]; then
       "($(wc -l < "$RES/cache_before") were in the cache at the start)"
   fi
   echo "[detached] done (rc $(cat "$RES/ALLDONE")); collected in $COLLECT: $(ls "$COLLECT" | paste -sd ' ')"
-  [[ -f "$run/compare.md" ]] && cat "$run/compare.md"
+  results "$run"
   exit 0
 fi
 

@@ -394,6 +394,10 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
       last = values(data["last_obs"].to(alg.device))
       targets = _value_targets(v, last, {k: data[k].to(alg.device) for k in ("rewards", "dones", "time_outs")},
                                alg.gamma, alg.lam).reshape(-1)
+      # the returns are in the thousands: shift the output layer's bias onto their mean at once
+      # (Adam's steps of ~lr would take thousands of updates), the fit then learns the rest
+      last_layer = [m for m in critic.mlp.modules() if isinstance(m, nn.Linear)][-1]
+      last_layer.bias += (targets - v.reshape(-1)).mean()
     fit(critic.parameters(), lambda i: ((values(X[i]) - targets[i]) ** 2).mean(), epochs)
   with torch.no_grad():
     lg = logits(X)

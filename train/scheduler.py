@@ -42,7 +42,7 @@ def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
                       "critic fitted to its returns, before PPO)")
   p.add_argument(f"--{prefix}init-decisions", dest="init_decisions", type=positive, default=None,
                  help="with --init heuristic: decisions (per world) of the heuristic to learn from "
-                      "(default: two episodes)")
+                      "(default: one episode)")
 
 
 def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
@@ -72,7 +72,7 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
     except (ValueError, FileNotFoundError) as e:
       raise SystemExit(str(e)) from None
   if getattr(args, "init", "uniform") == "heuristic":
-    decisions = args.init_decisions or 2 * senv.max_episode_length
+    decisions = args.init_decisions or senv.max_episode_length
     t = time.time()
     fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed)
     fit.update(decisions=decisions, seconds=round(time.time() - t, 1))

@@ -24,14 +24,15 @@ class EvaluationError(ValueError):
 
 def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
              device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25,
-             start_subtask: int | None = None) -> dict:
+             start_subtask: int | None = None, lookahead: float | None = None) -> dict:
   """S per episode for each seed (one episode per world, `episodes` worlds per seed), per-seed
   medians, their median and standard deviation across seeds, the switches made and where (x).
   All seeds run in one batch, each seed's group of worlds started from that seed
   (ReconfigEnv.reset_seeded): a seed's episodes do not depend on which other seeds run.
   `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
-  at full height); S is still measured from the map's start."""
+  at full height); S is still measured from the map's start. `lookahead`: the heuristic's, in
+  metres (default: the task's SchedulerParams.lookahead), for a sweep of the ablation's rule."""
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
@@ -48,6 +49,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     raise EvaluationError(f"seconds must be > 0, got {seconds}")
   if episodes < 1:
     raise EvaluationError(f"episodes must be >= 1, got {episodes}")
+  if lookahead is not None and mode != "heuristic":
+    raise EvaluationError(f"lookahead {lookahead} is the heuristic's: it needs mode heuristic, got {mode!r}")
   if start_subtask is not None:
     from tasks import get_task
 
@@ -76,7 +79,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     senv.initial = k
     act = lambda obs, k=k: torch.full((senv.num_envs, 1), float(k), device=e.sim.torch_device)  # noqa: E731
   elif mode == "heuristic":
-    act = HeuristicScheduler(senv)
+    act = HeuristicScheduler(senv, lookahead=lookahead)
+    results["lookahead"] = act.lookahead
   else:
     ckpt = latest_checkpoint(sched_dir)
     cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]

@@ -345,7 +345,8 @@ def _value_targets(values: torch.Tensor, last: torch.Tensor, data: dict, gamma: 
 
 
 def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20, value_rounds: int = 5,
-                      lr: float = 1e-3, label_smoothing: float = 0.05, batch_size: int = 8192, seed: int = 0) -> dict:
+                      lr: float = 1e-3, label_smoothing: float = 0.05, batch_size: int = 8192, seed: int = 0,
+                      lookahead: float | None = None) -> dict:
   """Warm start of the scheduler's PPO `alg` (not in the paper, which starts from a uniform
   choice that switches at every other decision): `decisions` macro steps of the heuristic
   scheduler, then behaviour cloning of its choices into the actor's logits (cross-entropy with
@@ -355,13 +356,14 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
   from the critic so far, so the first PPO updates see advantages, not returns). The
   observation normalisers learn the rollouts first. Returns what was fitted: samples, accuracy
   (argmax = heuristic, overall and per choice), mean probability of the heuristic's choice,
-  the critic's RMSE against its final targets and their standard deviation."""
+  the critic's RMSE against its final targets and their standard deviation. `lookahead`: the
+  teacher heuristic's (default: the task's)."""
   for name, v, lo in (("epochs", epochs, 1), ("value_rounds", value_rounds, 0), ("batch_size", batch_size, 1)):
     if int(v) < lo:
       raise ValueError(f"{name} must be >= {lo}, got {v}")
   if not 0.0 <= label_smoothing < 1.0:
     raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing}")
-  data = heuristic_rollout(senv, decisions)
+  data = heuristic_rollout(senv, decisions, HeuristicScheduler(senv, lookahead=lookahead))
   T, N, D = data["obs"].shape
   X = data["obs"].reshape(T * N, D).to(alg.device)
   y = data["actions"].reshape(-1).to(alg.device)
@@ -404,7 +406,7 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
     pred = lg.argmax(-1)
     p_choice = torch.softmax(lg, -1).gather(1, y[:, None]).mean()
     per_choice = {int(k): (pred[y == k] == k).float().mean().item() for k in torch.unique(y).tolist()}
-    out = {"samples": int(X.shape[0]), "accuracy": (pred == y).float().mean().item(), "accuracy_per_choice": per_choice,
+    out = {"samples": int(X.shape[0]), "lookahead": float(senv.env.task.scheduler.lookahead if lookahead is None else lookahead), "accuracy": (pred == y).float().mean().item(), "accuracy_per_choice": per_choice,
            "p_heuristic_choice": p_choice.item(), "label_smoothing": float(label_smoothing)}
     if targets is not None:
       out["value_rmse"] = (values(X) - targets).pow(2).mean().sqrt().item()

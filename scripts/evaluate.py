@@ -50,6 +50,8 @@ def main(argv=None) -> int:
   p.add_argument("--start-subtask", type=int, default=None,
                  help="start where this sub-task starts, in its primitive's configuration (default: the map's start), "
                       "e.g. --mode primitive --subtask 1 --start-subtask 1: a primitive on its own sub-terrain")
+  p.add_argument("--lookahead", type=float, default=None,
+                 help="with --mode heuristic: how far ahead (m) it looks for the next sub-terrain (default: the task's)")
   p.add_argument("--json", required=True)
   p.add_argument("--video", default=None, help="also render world 0's episode of the first seed to this .mp4 "
                  "(headless: OSMesa or EGL; needs the [render] extra)")
@@ -58,7 +60,7 @@ def main(argv=None) -> int:
   task = resolve_task(p, args)
   try:
     results = evaluate(task, args.policy, args.mode, args.subtask, args.episodes, args.seeds, args.device, args.interval,
-                       args.seconds, args.video, args.fps, start_subtask=args.start_subtask)
+                       args.seconds, args.video, args.fps, start_subtask=args.start_subtask, lookahead=args.lookahead)
   except EvaluationError as err:
     p.error(str(err))
   write_json(results, args.json)

@@ -178,7 +178,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
          "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
          "--log-dir", str(tmp_path), "--run-name", "p", "--scheduler-init", "heuristic",
-         "--scheduler-init-decisions", "2", "--compare", "--eval-episodes", "2", "--eval-seeds", "0",
+         "--scheduler-init-decisions", "2", "--scheduler-init-lookahead", "3", "--compare", "--eval-episodes", "2", "--eval-seeds", "0",
          "--eval-seconds", "0.36"]
   res = subprocess.run(run, capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
@@ -186,7 +186,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert (rd / "subtask_0" / "model_0.pt").exists() and (rd / "subtask_1" / "model_0.pt").exists()
   assert (rd / "scheduler" / "model_0.pt").exists()
   warm = json.loads((rd / "scheduler" / "warm_start.json").read_text())  # --scheduler-init heuristic
-  assert warm["decisions"] == 2 and warm["samples"] == 2 * 2 and 0 <= warm["accuracy"] <= 1
+  assert warm["decisions"] == 2 and warm["samples"] == 2 * 2 and 0 <= warm["accuracy"] <= 1 and warm["lookahead"] == 3.0
   sd = torch.load(rd / "scheduler" / "model_0.pt", map_location="cpu", weights_only=False)["actor_state_dict"]
   assert sd[[k for k in sd if k.endswith("weight")][-1]].shape[0] == 2  # K = 2 logits
   for mode in ("hierarchy", "heuristic", "primitive"):
@@ -230,6 +230,10 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   kw = dict(episodes=2, device="cpu", interval=3, seconds=0.24)
   both, one = evaluate(narrow, str(rd), "heuristic", seeds=[0, 1], **kw), evaluate(narrow, str(rd), "heuristic", seeds=[1], **kw)
   assert both["seeds"]["1"]["S"] == pytest.approx(one["seeds"]["1"]["S"], abs=1e-4)
+  assert one["lookahead"] == narrow.scheduler.lookahead  # the ablation's rule, swept with lookahead=
+  assert evaluate(narrow, str(rd), "heuristic", seeds=[1], lookahead=7.5, **kw)["lookahead"] == 7.5
+  with pytest.raises(EvaluationError, match="lookahead 7.5 is the heuristic's"):
+    evaluate(narrow, str(rd), "primitive", episodes=2, device="cpu", lookahead=7.5)
   # --compare ran scripts/compare.py: every policy of the run in one table, the hierarchy against the others
   c = json.loads((rd / "compare.json").read_text())
   names = ["hierarchy", "heuristic", "primitive 0 (plane)", "primitive 1 (lane)"]
@@ -284,7 +288,8 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "positive integer" in res.stderr
   for flags, msg in ((["--init", "heuristic", "--resume"], "--resume continues one"),
-                     (["--init-decisions", "3"], "needs --init heuristic")):
+                     (["--init-decisions", "3"], "needs --init heuristic"),
+                     (["--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic")):
     res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
                           "--primitives", str(tmp_path), *flags], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and msg in res.stderr, res.stderr

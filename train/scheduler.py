@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
   """The scheduler's first policy; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
-  from l2r_warp.cli import positive
+  from l2r_warp.cli import positive, positive_float
 
   p.add_argument(f"--{prefix}init", dest="init", choices=["uniform", "heuristic"], default="uniform",
                  help="the scheduler's first policy: uniform (the paper's: every choice equally likely) or "
@@ -43,13 +43,16 @@ def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
   p.add_argument(f"--{prefix}init-decisions", dest="init_decisions", type=positive, default=None,
                  help="with --init heuristic: decisions (per world) of the heuristic to learn from "
                       "(default: one episode)")
+  p.add_argument(f"--{prefix}init-lookahead", dest="init_lookahead", type=positive_float, default=None,
+                 help="with --init heuristic: the lookahead (m) of the heuristic it learns from (default: the task's)")
 
 
 def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
   if args.init == "heuristic" and getattr(args, "resume", False):
     p.error(f"--{prefix}init heuristic starts a new scheduler and --resume continues one: pass one of them")
-  if args.init_decisions is not None and args.init != "heuristic":
-    p.error(f"--{prefix}init-decisions {args.init_decisions} needs --{prefix}init heuristic (got {args.init})")
+  for flag, value in (("init-decisions", args.init_decisions), ("init-lookahead", args.init_lookahead)):
+    if value is not None and args.init != "heuristic":
+      p.error(f"--{prefix}{flag} {value} needs --{prefix}init heuristic (got {args.init})")
 
 
 def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
@@ -74,7 +77,7 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   if getattr(args, "init", "uniform") == "heuristic":
     decisions = args.init_decisions or senv.max_episode_length
     t = time.time()
-    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed)
+    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed, lookahead=args.init_lookahead)
     fit.update(decisions=decisions, seconds=round(time.time() - t, 1))
     print(f"[scheduler] warm start from the heuristic: {fit['samples']} decisions in {fit['seconds']} s, "
           f"accuracy {fit['accuracy']:.3f} (per choice {fit['accuracy_per_choice']}), p of its choice "

@@ -37,6 +37,11 @@ class _ArgmaxModule(nn.Module):
     return torch.argmax(logits, dim=-1, keepdim=True).float()
 
 
+def _last_linear(mlp: nn.Module) -> nn.Linear:
+  """The output layer of an MLP."""
+  return [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
+
+
 class CategoricalDistribution(Distribution):
   """Categorical over `num_choices` choices; the action is one [N, 1] float index (rsl-rl's
   storage holds float actions), so the model's output_dim (the env's num_actions) is 1 and its
@@ -94,7 +99,7 @@ class CategoricalDistribution(Distribution):
     return torch.distributions.kl_divergence(old, new)
 
   def init_mlp_weights(self, mlp: nn.Module) -> None:
-    last = [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
+    last = _last_linear(mlp)
     with torch.no_grad():
       last.weight.mul_(0.01)
       last.bias.zero_()
@@ -363,15 +368,16 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
       raise ValueError(f"{name} must be >= {lo}, got {v}")
   if not 0.0 <= label_smoothing < 1.0:
     raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing}")
-  data = heuristic_rollout(senv, decisions, HeuristicScheduler(senv, lookahead=lookahead))
+  teacher = HeuristicScheduler(senv, lookahead=lookahead)
+  data = {k: v.to(alg.device) for k, v in heuristic_rollout(senv, decisions, teacher).items()}
   T, N, D = data["obs"].shape
-  X = data["obs"].reshape(T * N, D).to(alg.device)
-  y = data["actions"].reshape(-1).to(alg.device)
+  X = data["obs"].reshape(T * N, D)
+  y = data["actions"].reshape(-1)
   actor, critic = alg.actor, alg.critic
   actor.train(), critic.train()
   for m in (actor, critic):
-    m.update_normalization(TensorDict({"policy": torch.cat([X, data["last_obs"].to(alg.device)])},
-                                      batch_size=[X.shape[0] + N], device=alg.device))
+    m.update_normalization(TensorDict({"policy": torch.cat([X, data["last_obs"]])}, batch_size=[X.shape[0] + N],
+                                      device=alg.device))
   td = lambda x: TensorDict({"policy": x}, batch_size=[x.shape[0]], device=alg.device)  # noqa: E731
   logits = lambda x: actor.mlp(actor.get_latent(td(x)))  # noqa: E731
   values = lambda x: critic(td(x)).view(-1)  # noqa: E731
@@ -390,24 +396,23 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
   ce = nn.CrossEntropyLoss(label_smoothing=label_smoothing)
   fit(actor.parameters(), lambda i: ce(logits(X[i]), y[i]), epochs)
   targets = None
+  out_layer = _last_linear(critic.mlp)
   for _ in range(value_rounds):
     with torch.no_grad():
       v = values(X).view(T, N)
-      last = values(data["last_obs"].to(alg.device))
-      targets = _value_targets(v, last, {k: data[k].to(alg.device) for k in ("rewards", "dones", "time_outs")},
-                               alg.gamma, alg.lam).reshape(-1)
+      targets = _value_targets(v, values(data["last_obs"]), data, alg.gamma, alg.lam).reshape(-1)
       # the returns are in the thousands: shift the output layer's bias onto their mean at once
       # (Adam's steps of ~lr would take thousands of updates), the fit then learns the rest
-      last_layer = [m for m in critic.mlp.modules() if isinstance(m, nn.Linear)][-1]
-      last_layer.bias += (targets - v.reshape(-1)).mean()
+      out_layer.bias += (targets - v.reshape(-1)).mean()
     fit(critic.parameters(), lambda i: ((values(X[i]) - targets[i]) ** 2).mean(), epochs)
   with torch.no_grad():
     lg = logits(X)
     pred = lg.argmax(-1)
     p_choice = torch.softmax(lg, -1).gather(1, y[:, None]).mean()
     per_choice = {int(k): (pred[y == k] == k).float().mean().item() for k in torch.unique(y).tolist()}
-    out = {"samples": int(X.shape[0]), "lookahead": float(senv.env.task.scheduler.lookahead if lookahead is None else lookahead), "accuracy": (pred == y).float().mean().item(), "accuracy_per_choice": per_choice,
-           "p_heuristic_choice": p_choice.item(), "label_smoothing": float(label_smoothing)}
+    out = {"samples": int(X.shape[0]), "lookahead": float(teacher.lookahead), "accuracy": (pred == y).float().mean().item(),
+           "accuracy_per_choice": per_choice, "p_heuristic_choice": p_choice.item(),
+           "label_smoothing": float(label_smoothing)}
     if targets is not None:
       out["value_rmse"] = (values(X) - targets).pow(2).mean().sqrt().item()
       out["value_target_std"] = targets.std().item() if targets.numel() > 1 else 0.0

@@ -84,12 +84,9 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
           f"{fit['p_heuristic_choice']:.3f}, critic RMSE {fit.get('value_rmse', float('nan')):.3g} "
           f"(targets' std {fit.get('value_target_std', float('nan')):.3g})")
     if rank == 0:
-      import json
+      from l2r_warp.evaluation import write_json
 
-      tmp = os.path.join(out_dir, f"warm_start.json.tmp-{os.getpid()}")
-      with open(tmp, "w") as f:
-        json.dump(fit, f, indent=1)
-      os.replace(tmp, os.path.join(out_dir, "warm_start.json"))
+      write_json(fit, os.path.join(out_dir, "warm_start.json"))
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, it0 = time.time(), runner.current_learning_iteration
   runner.learn(args.max_iterations)

@@ -374,8 +374,10 @@ class ReconfigEnv(VecEnv):
     if tm.contact:
       term |= sim.touched
     time_out = self.episode_length_buf >= self.max_episode_length
-    if self._scale is not None:  # a curriculum episode ends (as a time-out) once it earns its promotion
-      time_out |= x - self.start_x >= self.curriculum.promote
+    if self._scale is not None:  # a curriculum episode ends (as a time-out) once it earns its promotion;
+      # at full relief there is none to earn, so it runs on: the rest of the sub-task (e.g. the
+      # drone's descent after the mountain) is trained only there
+      time_out |= (x - self.start_x >= self.curriculum.promote) & (self._scale < 1.0)
     rew = torch.where(term, rew - r.crash_penalty, rew)
     rew = torch.where(finite, rew, torch.full_like(rew, -r.crash_penalty))
     dones = term | time_out

@@ -117,7 +117,8 @@ class TerrainCurriculum:
   world's episode ends, s rises by `step` if the robot got `promote` metres (along x) from its
   start, and falls by `step` if it got less than `demote` (as in legged_gym's terrain levels).
   An episode ends, as a time-out (its value bootstrapped), once the robot gets `promote` metres,
-  so levels change every few seconds of simulated time rather than once per horizon.
+  so levels change every few seconds of simulated time rather than once per horizon; a world at
+  full relief (s = 1) runs its episodes to the horizon, so what lies past `promote` is trained too.
   Evaluation and the scheduler always use s = 1."""
 
   promote: float

@@ -16,7 +16,7 @@ J = 28 hinges, 28 motors (gear 300). Density 600; thrust only from the fluid ker
 from l2r_warp.media import GeomFluid
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
 from l2r_warp.task import (Configuration, RewardParams, SimParams, SubTask, TaskSpec, TerminationParams,
-                           TrainParams, ObsParams)
+                           TerrainCurriculum, TrainParams, ObsParams)
 from l2r_warp.terrain import Map, Mountain, Pit, Plane, Tunnel
 
 HUBS = {"h0": (1.0, 1.0), "h1": (-1.0, 1.0), "h2": (-1.0, -1.0), "h3": (1.0, -1.0)}
@@ -77,13 +77,19 @@ OBS = ObsParams(spacing=1.0, count=25, behind=5.0, clip=10.0)
 # figure frames, asked the walker for 2.5 m/s to get out of the 50 m tunnel before the drone had
 # anything to do, so no schedule could beat the tunnel walker alone.)
 HORIZON = 40.0
+# the mount primitive trains on a mountain whose height grows per world from flat (15 m at scale 1):
+# a world's next episode has a higher mountain once its drone gets 30 m from its start (11 m to the
+# front face, then 19 m along the top), a lower one when it gets less than 8 m (stopped before the
+# face). Without it, 16 M env steps (RESULTS.md, 2026-12-16) learned a tilted climb into a crash:
+# a 15 m wall 11 m ahead pays the up term for climbing long before forward flight pays anything.
+MOUNT_CURRICULUM = TerrainCurriculum(promote=30.0, demote=8.0, start=0.3, step=0.1)
 
 MOUNT = TaskSpec(
   id="fly-walk-mount",
   robot=robot(),
   map=Map([Tunnel(50.0, 1.4), Plane(15.0), Mountain(60.0, 15.0), Plane(20.0), Tunnel(100.0, 1.4)],
           x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
-  subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("mount", DRONE, segment=1, offset=4.0),
+  subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM),
             SubTask("tunnel-2", WALKER, segment=4)],
   horizon=HORIZON,
   sim=SIM,

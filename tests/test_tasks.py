@@ -385,3 +385,44 @@ def test_seeded_resets_start_each_group_from_its_own_seed():
   assert (env.start_x == q[:, 0]).all() and (env.episode_length_buf == 0).all()
   with pytest.raises(ValueError, match="3 seeds x 2 worlds per seed must be the env's 4 worlds"):
     env.reset_seeded([0, 1, 2], 2)
+
+
+def test_mount_curriculum_scales_the_mountain_and_runs_on_at_full_height():
+  """fly-walk-mount's drone primitive, two worlds at relief scales 0.4 and 1. The mountain's front
+  face (wall) and top sit at 15 * s (6 m, 15 m), in the boxes and in the observed profile, and the
+  up term's cap (2 m above the highest ground 25 m ahead) follows them. The drone set down on the
+  top stands 15 * (1 - 0.4) = 9 m higher in the second world (within 2 cm) after 1.2 s, at the same
+  height above its observed ground. A world below full relief that got `promote` metres ends as a
+  time-out one level up; at full relief it runs on."""
+  env = make_env("fly-walk-mount", 2, device="cpu", subtask=1, curriculum=True)
+  sim, c = env.sim, env.curriculum
+  assert c is not None and c.promote > c.demote
+  env.restore_terrain_scale(torch.tensor([0.4, 1.0]))
+  x_mount = env.task.map.segment_starts()[2][0]
+  walls = [g for g in range(sim.mjm.ngeom) if sim.mjm.geom(g).name.startswith("wall/")]
+  assert len(walls) == 1
+  top = sim.geom_xpos[:, walls[0], 2] + float(sim.mjm.geom_size[walls[0], 2])
+  assert top.tolist() == pytest.approx([6.0, 15.0], abs=1e-5)
+  x = torch.full((2,), x_mount + 30.0)
+  assert env.ground(x).tolist() == pytest.approx([6.0, 15.0], abs=1e-5)
+  cap = env._relief(env._profile(env._ground_ahead_max, x - 30.0 - 5.0)) + env.task.reward.updown_clearance
+  assert cap.tolist() == pytest.approx([8.0, 17.0], abs=1e-5)  # 5 m before the face, the top is within 25 m
+
+  env.set_expert_configuration(1)
+  qpos = env._qpos0.expand(2, -1).clone()
+  qpos[:, 0], qpos[:, 2] = x, env.ground(x) + env.task.robot.start_height
+  sim.reset(qpos=qpos, qvel=torch.zeros(2, sim.mjm.nv))
+  env.start_x.copy_(x)
+  for _ in range(30):
+    _, _, dones, _ = env.step(torch.zeros(2, env.num_actions))
+    assert not dones.any()
+  z = sim.qpos[:, 2]
+  assert (z[1] - z[0]).item() == pytest.approx(9.0, abs=0.02)
+  h = z - env.ground(sim.qpos[:, 0])
+  assert h[0].item() == pytest.approx(h[1].item(), abs=0.02) and -0.1 < h[0].item() < 0.2  # resting on the top
+
+  env.start_x.copy_(sim.qpos[:, 0] - c.promote - 0.05)
+  _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
+  assert dones.tolist() == [1, 0] and extras["time_outs"].tolist() == [True, False]
+  assert env.terrain_scale.tolist() == pytest.approx([0.4 + c.step, 1.0])
+

@@ -426,3 +426,31 @@ def test_mount_curriculum_scales_the_mountain_and_runs_on_at_full_height():
   assert dones.tolist() == [1, 0] and extras["time_outs"].tolist() == [True, False]
   assert env.terrain_scale.tolist() == pytest.approx([0.4 + c.step, 1.0])
 
+
+def test_the_fly_walk_robot_walks_and_hovers_under_scripted_control():
+  """What the two expert configurations can do without learning (examples/fly_walk_scripted.py):
+  the walker's trot covers more than 1.2 m/s over its first 3 s in the tunnel, start-up included
+  (2.0 m/s over 10 s), and the drone's PD controller, asked to hover 3 m above the plane, lifts off
+  and settles: after 5 s it is level (tilt < 0.05 rad), its climb slowed from 2 m/s to under
+  0.5 m/s, between 3 and 7 m up (a P altitude loop settles above its target by (hover command -
+  true hover command) / kz: 5.4 m after 8 s), and within 0.5 m of where it took off along x."""
+  import importlib.util
+
+  path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "examples", "fly_walk_scripted.py")
+  spec = importlib.util.spec_from_file_location("fly_walk_scripted", path)
+  scripted = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(scripted)
+
+  walk = scripted.run("trot", 3.0)
+  assert not walk["crashed"][0] and walk["speed"][0] > 1.2, walk
+
+  env = make_env("fly-walk-mount", 1, device="cpu", subtask=1)
+  env.set_expert_configuration(1)
+  x0 = env.sim.qpos[0, 0].item()
+  for _ in range(125):
+    _, _, dones, _ = env.step(scripted.flight(env, look=0.0))
+    assert not dones.any()
+  q, v = env.sim.qpos[0], env.sim.qvel[0]
+  tilt = math.acos(min(1.0, 1 - 2 * (q[4] ** 2 + q[5] ** 2).item()))
+  assert tilt < 0.05 and abs(v[2].item()) < 0.5 and 3.0 < q[2].item() < 7.0, (tilt, v[2].item(), q[2].item())
+  assert abs(q[0].item() - x0) < 0.5

@@ -1,0 +1,121 @@
+"""Scripted controllers for the fly-walk robot: what its two expert configurations can do without
+learning, as a bar for the primitives (RESULTS.md, 2026-12-16).
+
+- `trot`: the walker configuration (blade chains folded into legs) under PD control of its free
+  joints. The hubs swing their legs fore and aft (+-A rad at f Hz, diagonal hubs in phase) and each
+  leg's first segment lifts it (B rad) while it swings forward. A 0.5, B 0.6, 2 Hz walks 2 m/s.
+- `flight`: the drone configuration (blades flat and locked) under a PD hover controller: the
+  collective rotor command from the altitude error, the rotor differences from the pitch and roll
+  errors and rates. A pitch target tilts the thrust forward; the altitude target follows the
+  highest ground `look` metres ahead. With pitch 0.15 rad it crosses the 15-m mountain.
+
+  python examples/fly_walk_scripted.py trot --seconds 10
+  python examples/fly_walk_scripted.py flight --seconds 24 --pitch 0.15
+
+Both return actions in [-1, 1] for `ReconfigEnv.step` (motor gear 300 N m).
+"""
+
+import argparse
+import math
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from l2r_warp.env import ReconfigEnv, make_env
+from tasks.fly_walk import HUBS, SPIN
+
+TASK = "fly-walk-mount"
+
+
+def _joint_index(env: ReconfigEnv) -> tuple[list[str], torch.Tensor, torch.Tensor]:
+  """The lockable joints (= actuators, in order) with their qpos and dof addresses."""
+  names, m = env.sim.lockable, env.sim.mjm
+  qadr = torch.tensor([m.joint(n).qposadr[0] for n in names], device=env.sim.torch_device)
+  dadr = torch.tensor([m.joint(n).dofadr[0] for n in names], device=env.sim.torch_device)
+  return names, qadr, dadr
+
+
+def trot(env: ReconfigEnv, t: float, amplitude: float = 0.5, lift: float = 0.6, freq: float = 2.0,
+         kp: float = 300.0, kd: float = 20.0, gear: float = 300.0) -> torch.Tensor:
+  """PD torques toward the trot's joint targets at time t (s), for every world."""
+  names, qadr, dadr = _joint_index(env)
+  target = torch.zeros(len(names), device=env.sim.torch_device)
+  for h in HUBS:
+    phase = 2 * math.pi * freq * t + (0.0 if h in ("h0", "h2") else math.pi)
+    target[names.index(f"{h}_hub")] = amplitude * math.sin(phase)
+    # a hub turning +theta swings its +y leg backward (stance) and its -y leg forward: the leg
+    # that swings forward is lifted; the +y side lifts with negative angles (tasks/fly_walk.py)
+    target[names.index(f"{h}_p0")] = -lift * max(0.0, math.cos(phase))
+    target[names.index(f"{h}_n0")] = lift * max(0.0, -math.cos(phase))
+  q, qd = env.sim.qpos[:, qadr], env.sim.qvel[:, dadr]
+  return ((kp * (target - q) - kd * qd) / gear).clamp(-1.0, 1.0)
+
+
+def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: float = 15.0,
+           hover: float = 0.45, kz: float = 0.05, kvz: float = 0.1, ka: float = 1.0, kw: float = 0.3) -> torch.Tensor:
+  """Rotor commands of the PD hover controller: altitude target `clearance` above the highest
+  ground within `look` m ahead, pitch target `pitch` (rad, > 0 tilts the thrust forward), roll 0."""
+  names = env.sim.lockable
+  dev = env.sim.torch_device
+  hubs = [names.index(f"{h}_hub") for h in HUBS]
+  spin = torch.tensor([SPIN[h] for h in HUBS], device=dev)
+  # torque about +y comes from the rear rotors (x < 0), about +x from the left ones (y > 0)
+  rear = torch.tensor([1.0 if HUBS[h][0] < 0 else -1.0 for h in HUBS], device=dev)
+  left = torch.tensor([1.0 if HUBS[h][1] > 0 else -1.0 for h in HUBS], device=dev)
+  q, v = env.sim.qpos, env.sim.qvel
+  x, z = q[:, 0], q[:, 2]
+  w, qx, qy, qz = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+  theta = torch.asin((2 * (w * qy - qz * qx)).clamp(-1, 1))
+  phi = torch.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx ** 2 + qy ** 2))
+  ahead = torch.stack([env.ground(x + d) for d in range(int(look) + 1)]).amax(0)
+  collective = hover + kz * (ahead + clearance - z) - kvz * v[:, 2]
+  tau_y = ka * (pitch - theta) - kw * v[:, 4]
+  tau_x = -ka * phi - kw * v[:, 3]
+  u = (collective[:, None] + tau_y[:, None] * rear + tau_x[:, None] * left).clamp(0.0, 1.0)
+  act = torch.zeros(env.num_envs, env.num_actions, device=dev)
+  act[:, hubs] = u * spin
+  return act
+
+
+def run(controller: str, seconds: float, num_envs: int = 1, device: str = "cpu", **kw) -> dict:
+  """Runs a controller from its sub-task's start (trot: the tunnel, flight: before the mountain)
+  in the expert configuration; returns where the worlds end and whether they crashed."""
+  subtask = {"trot": 0, "flight": 1}[controller]
+  env = make_env(TASK, num_envs, device=device, subtask=subtask)
+  env.set_expert_configuration(subtask)
+  x0 = env.sim.qpos[:, 0].clone()
+  crashed = torch.zeros(num_envs, dtype=torch.bool, device=env.sim.torch_device)
+  x_end, z_end = x0.clone(), env.sim.qpos[:, 2].clone()
+  for k in range(int(round(seconds / env.dt))):
+    act = trot(env, k * env.dt, **kw) if controller == "trot" else flight(env, **kw)
+    x_prev, z_prev = env.sim.qpos[:, 0].clone(), env.sim.qpos[:, 2].clone()
+    _, _, dones, extras = env.step(act)
+    new = dones.bool() & ~extras["time_outs"] & ~crashed  # a crashed world restarts: keep where it was
+    x_end, z_end = torch.where(new, x_prev, x_end), torch.where(new, z_prev, z_end)
+    crashed |= new
+    if crashed.all():
+      break
+  x_end = torch.where(crashed, x_end, env.sim.qpos[:, 0])
+  z_end = torch.where(crashed, z_end, env.sim.qpos[:, 2])
+  return {"x_start": x0.tolist(), "x": x_end.tolist(), "z": z_end.tolist(), "crashed": crashed.tolist(),
+          "speed": ((x_end - x0) / seconds).tolist()}
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  p.add_argument("controller", choices=("trot", "flight"))
+  p.add_argument("--seconds", type=float, default=10.0)
+  p.add_argument("--device", default="cpu")
+  p.add_argument("--pitch", type=float, default=0.15, help="flight: the pitch target (rad)")
+  a = p.parse_args(argv)
+  if a.seconds <= 0:
+    p.error(f"--seconds must be positive, got {a.seconds}")
+  kw = {"pitch": a.pitch} if a.controller == "flight" else {}
+  print(run(a.controller, a.seconds, device=a.device, **kw))
+
+
+if __name__ == "__main__":
+  main()

@@ -25,7 +25,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 def training_info(policy_dir: str, subtasks) -> dict:
   """run.json of each trained component (the runner writes it at every checkpoint): command,
-  card, iterations, env steps, wall-clock."""
+  card, iterations, env steps, wall-clock; `copied_from` (written by hand) says that a sub-task's
+  checkpoint is another one's, e.g. a walker that walks both tunnels."""
   import json
 
   out = {}
@@ -50,6 +51,9 @@ def training_table(training: dict) -> str:
   for name, r in training.items():  # a run continued with --resume: what it continued, first to last
     if r.get("prior_commands"):
       lines.append(f"- {name} continued (`--resume`) the runs of " + ", then ".join(f"`{c}`" for c in r["prior_commands"]))
+  for name, r in training.items():  # a checkpoint put in another sub-task's place (run.json's copied_from)
+    if r.get("copied_from"):
+      lines.append(f"- {name} is a copy of {r['copied_from']}")
   return "\n".join(lines) + "\n"
 
 

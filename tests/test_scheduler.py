@@ -348,7 +348,8 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
 def test_results_table_names_what_a_resumed_training_continued():
   """compare.py's training table: one row per component with its card, worlds, iterations, env
   steps and wall-clock; its commands, and for a --resume continuation the runs it continued, in
-  order (run.json's prior_commands)."""
+  order (run.json's prior_commands), and for a checkpoint copied from another sub-task what it is
+  (run.json's copied_from)."""
   sys.path.insert(0, os.path.join(ROOT, "scripts"))
   from compare import training_table
 
@@ -358,10 +359,14 @@ def test_results_table_names_what_a_resumed_training_continued():
                     "wall_clock_s": 324.0, "command": "python train/primitive.py --task T --subtask 0"},
     "primitive 1": {"device": "NVIDIA H200", "num_envs": 4096, "iterations": 400, "env_steps": 39321600,
                     "wall_clock_s": 1711.4, "command": "python train/primitive.py --task T --resume --num-envs 4096",
-                    "prior_commands": [first, second]}})
+                    "prior_commands": [first, second]},
+    "primitive 2": {"device": "NVIDIA H200", "num_envs": 4096, "iterations": 60, "env_steps": 5898240,
+                    "wall_clock_s": 324.0, "command": "python train/primitive.py --task T --subtask 0",
+                    "copied_from": "subtask_0 (it walks both tunnels)"}})
   assert "| primitive 1 | NVIDIA H200 | 4096 | 400 | 39,321,600 | 1711 |" in md
   assert f"- primitive 1 continued (`--resume`) the runs of `{first}`, then `{second}`" in md
   assert "primitive 0 continued" not in md
+  assert "- primitive 2 is a copy of subtask_0 (it walks both tunnels)" in md and "primitive 0 is a copy" not in md
 
 
 def test_reproduce_rejects_bad_settings_before_any_training(tmp_path):

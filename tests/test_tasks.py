@@ -184,6 +184,22 @@ def test_legged_configuration_stands():
   assert math.degrees(math.acos(min(1.0, up_z))) < 10
 
 
+def _settle_on_relief(env, x: torch.Tensor, steps: int = 30):
+  """Sets every world's robot down at x on its own (curriculum-scaled) ground, runs `steps`
+  unpowered control steps (none may end its episode) and returns the base heights z and the
+  heights above the observed ground."""
+  sim, n = env.sim, env.num_envs
+  qpos = env._qpos0.expand(n, -1).clone()
+  qpos[:, 0], qpos[:, 2] = x, env.ground(x) + env.task.robot.start_height
+  sim.reset(qpos=qpos, qvel=torch.zeros(n, sim.mjm.nv))
+  env.start_x.copy_(x)
+  for _ in range(steps):
+    _, _, dones, _ = env.step(torch.zeros(n, env.num_actions))
+    assert not dones.any()
+  z = sim.qpos[:, 2]
+  return z, z - env.ground(sim.qpos[:, 0])
+
+
 def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
   """The stairs primitive's curriculum, two worlds at relief scales 0.25 and 1. The 5th stair's
   box top is at 5 * 0.4 * s (0.5 m, 2 m); the locked-leg walker (the example's) set down on the
@@ -215,17 +231,8 @@ def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
 
   mask, angles = env.configuration_tensors(get_task(ROLL_LOCKED).subtasks[1].expert)  # legs locked: it stands unpowered
   env.set_configuration(mask.expand(2, -1), angles.expand(2, -1))
-  x = torch.full((2,), x_stairs + 25.0)
-  qpos = env._qpos0.expand(2, -1).clone()
-  qpos[:, 0], qpos[:, 2] = x, env.ground(x) + env.task.robot.start_height
-  sim.reset(qpos=qpos, qvel=torch.zeros(2, sim.mjm.nv))
-  env.start_x.copy_(x)
-  for _ in range(30):
-    _, _, dones, _ = env.step(torch.zeros(2, env.num_actions))
-    assert not dones.any()
-  z = sim.qpos[:, 2]
+  z, h = _settle_on_relief(env, torch.full((2,), x_stairs + 25.0))
   assert (z[1] - z[0]).item() == pytest.approx(9.0, abs=0.02)
-  h = z - env.ground(sim.qpos[:, 0])
   assert h[0].item() == pytest.approx(h[1].item(), abs=0.02) and h[0].item() > 0.2  # standing, not sunk in
 
   # a world that got `promote` metres ends its episode as a time-out, one level up, and restarts
@@ -409,16 +416,8 @@ def test_mount_curriculum_scales_the_mountain_and_runs_on_at_full_height():
   assert cap.tolist() == pytest.approx([8.0, 17.0], abs=1e-5)  # 5 m before the face, the top is within 25 m
 
   env.set_expert_configuration(1)
-  qpos = env._qpos0.expand(2, -1).clone()
-  qpos[:, 0], qpos[:, 2] = x, env.ground(x) + env.task.robot.start_height
-  sim.reset(qpos=qpos, qvel=torch.zeros(2, sim.mjm.nv))
-  env.start_x.copy_(x)
-  for _ in range(30):
-    _, _, dones, _ = env.step(torch.zeros(2, env.num_actions))
-    assert not dones.any()
-  z = sim.qpos[:, 2]
+  z, h = _settle_on_relief(env, x)
   assert (z[1] - z[0]).item() == pytest.approx(9.0, abs=0.02)
-  h = z - env.ground(sim.qpos[:, 0])
   assert h[0].item() == pytest.approx(h[1].item(), abs=0.02) and -0.1 < h[0].item() < 0.2  # resting on the top
 
   env.start_x.copy_(sim.qpos[:, 0] - c.promote - 0.05)

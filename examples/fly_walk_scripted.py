@@ -31,11 +31,11 @@ TASK = "fly-walk-mount"
 
 
 def _joint_index(env: ReconfigEnv) -> tuple[list[str], torch.Tensor, torch.Tensor]:
-  """The lockable joints (= actuators, in order) with their qpos and dof addresses."""
-  names, m = env.sim.lockable, env.sim.mjm
-  qadr = torch.tensor([m.joint(n).qposadr[0] for n in names], device=env.sim.torch_device)
-  dadr = torch.tensor([m.joint(n).dofadr[0] for n in names], device=env.sim.torch_device)
-  return names, qadr, dadr
+  """The lockable joints (= actuators, in order) with their qpos and dof addresses (the
+  simulator's lock tables)."""
+  dev = env.sim.torch_device
+  return (env.sim.lockable, torch.as_tensor(env.sim.lock_qadr, dtype=torch.long, device=dev),
+          torch.as_tensor(env.sim.lock_dadr, dtype=torch.long, device=dev))
 
 
 def trot(env: ReconfigEnv, t: float, amplitude: float = 0.5, lift: float = 0.6, freq: float = 2.0,

@@ -12,7 +12,11 @@ learning, as a bar for the primitives (RESULTS.md, 2026-12-16).
   python examples/fly_walk_scripted.py trot --seconds 10
   python examples/fly_walk_scripted.py flight --seconds 24 --pitch 0.15
 
-Both return actions in [-1, 1] for `ReconfigEnv.step` (motor gear 300 N m).
+Both return actions in [-1, 1] for `ReconfigEnv.step` (motor gear 300 N m). `trot_policy` and
+`flight_policy` are the same as controllers (env, step) for a primitive's warm start:
+
+  python train/primitive.py --task fly-walk-mount --subtask 0 --configuration expert \
+    --init-controller examples/fly_walk_scripted.py:trot_policy
 """
 
 import argparse
@@ -78,6 +82,38 @@ def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: f
   act = torch.zeros(env.num_envs, env.num_actions, device=dev)
   act[:, hubs] = u * spin
   return act
+
+
+def trot_feedback(env: ReconfigEnv, step: int = 0, amplitude: float = 0.5, lift: float = 0.6, freq: float = 2.0,
+                  advance: float = 1.5, kp: float = 300.0, kd: float = 20.0, gear: float = 300.0) -> torch.Tensor:
+  """The trot as state feedback, so that a policy (which sees the state, not the clock) can learn
+  it: the gait's phase is read from the hubs' angles and rates (theta = +-A sin(phase), theta' =
+  +-A w cos(phase); the diagonal pair h1, h3 runs half a cycle behind h0, h2, so its signs flip)
+  and advanced by `advance` rad to give the joint targets. At rest the phase reads 0 and the hubs
+  start the trot from there. `step` is unused (the controller signature of --init-controller)."""
+  names, qadr, dadr = _joint_index(env)
+  q, qd = env.sim.qpos[:, qadr], env.sim.qvel[:, dadr]
+  w = 2 * math.pi * freq
+  hubs = [names.index(f"{h}_hub") for h in HUBS]
+  pair = torch.tensor([1.0 if h in ("h0", "h2") else -1.0 for h in HUBS], device=q.device)
+  phase = torch.atan2((pair * q[:, hubs]).mean(1) / amplitude, (pair * qd[:, hubs]).mean(1) / (amplitude * w)) + advance
+  target = torch.zeros_like(q)
+  for k, h in enumerate(HUBS):
+    ph = phase if pair[k] > 0 else phase + math.pi
+    target[:, hubs[k]] = amplitude * torch.sin(ph)
+    target[:, names.index(f"{h}_p0")] = -lift * torch.cos(ph).clamp(min=0.0)
+    target[:, names.index(f"{h}_n0")] = lift * (-torch.cos(ph)).clamp(min=0.0)
+  return ((kp * (target - q) - kd * qd) / gear).clamp(-1.0, 1.0)
+
+
+def trot_policy(env: ReconfigEnv, step: int) -> torch.Tensor:
+  """The trot as a controller for `train/primitive.py --init-controller` (tunnel sub-tasks)."""
+  return trot(env, step * env.dt)
+
+
+def flight_policy(env: ReconfigEnv, step: int) -> torch.Tensor:
+  """The flight over the mountain (pitch 0.15) as a controller for --init-controller (mount)."""
+  return flight(env, pitch=0.15)
 
 
 def run(controller: str, seconds: float, num_envs: int = 1, device: str = "cpu", **kw) -> dict:

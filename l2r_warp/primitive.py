@@ -480,3 +480,138 @@ class MultiTailPPO(PPO):
                     multi_gpu_cfg=cfg["multi_gpu"])
     alg.env = env
     return alg
+
+
+# ---------------------------------------------------------------------------------- warm start
+def load_controller(spec: str):
+  """A scripted controller from `PATH.py:NAME`: a callable (env, step) -> actions [N, nu] in [-1, 1]."""
+  import importlib.util
+  import os
+
+  path, sep, name = spec.rpartition(":")
+  if not (sep and path.endswith(".py") and name):
+    raise ValueError(f"a controller is given as PATH.py:NAME, got {spec!r}")
+  if not os.path.isfile(path):
+    raise ValueError(f"controller file {path!r} does not exist")
+  mod_spec = importlib.util.spec_from_file_location("l2r_controller_" + os.path.basename(path)[:-3], os.path.abspath(path))
+  module = importlib.util.module_from_spec(mod_spec)
+  mod_spec.loader.exec_module(module)
+  fn = getattr(module, name, None)
+  if not callable(fn):
+    raise ValueError(f"controller file {path!r} has no callable {name!r}")
+  return fn
+
+
+def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates: int = 2000, dagger: int = 1,
+                       value_rounds: int = 3, lr: float = 1e-3, batch_size: int = 4096, seed: int = 0,
+                       noise: float = 0.2) -> dict:
+  """Warm start of a fixed-configuration primitive (not in the paper): behaviour cloning of a
+  scripted state-feedback `controller(env, step)` (actions [N, nu] in [-1, 1]) into the control
+  tail's mean, then a fit of the critic to PPO's return targets of the clone's own rollout.
+
+  Round 0 runs the controller for `steps` control steps in every world (in the fixed
+  configuration, re-applied where an episode restarts); each of the `dagger` rounds after it runs
+  the clone's mean instead (DAgger): the labels are always the controller's actions at the states
+  visited, so the clone learns the corrections from the states its own errors reach. Every round
+  executes its actions plus Gaussian `noise` (std, action units; as in DART) and ends with
+  `updates` Adam steps on minibatches of `batch_size` over all rounds' samples (MSE over the
+  actuators the configuration leaves free). The observation normaliser learns round 0 first and
+  is then frozen. The action std stays what it was, so PPO explores around the clone. The
+  controller must be a function of the state, which the policy observes: an open-loop one (a gait
+  timed by the clock) cannot be cloned (RESULTS.md, session 14).
+
+  Returns the samples, the controller's and the clone's RMS action difference over free actuators
+  (on all samples) and the actions' RMS, both rounds' returns per world, and the critic's RMSE
+  against its targets with their standard deviation."""
+  from l2r_warp.scheduler import _last_linear, _value_targets
+
+  if alg.fixed_design is None:
+    raise ValueError("a controller warm start needs a fixed configuration (--configuration expert)")
+  for name, v, lo in (("steps", steps, 1), ("updates", updates, 1), ("dagger", dagger, 0),
+                      ("value_rounds", value_rounds, 0), ("batch_size", batch_size, 1)):
+    if int(v) != v or int(v) < lo:
+      raise ValueError(f"{name} must be an integer >= {lo}, got {v}")
+  if not noise >= 0.0:
+    raise ValueError(f"noise must be >= 0, got {noise}")
+  mask, angles = alg.fixed_design
+  noise_gen = torch.Generator(device=alg.device).manual_seed(seed)
+  gen = torch.Generator(device="cpu").manual_seed(seed)
+  n = env.num_envs
+  actor, critic = alg.actor, alg.critic
+
+  def reconfigure(where):
+    env.set_configuration(mask.bool().expand(n, -1), angles.expand(n, -1), validate=False, env_mask=where)
+
+  def rollout(use_clone: bool):
+    obs_l, act_l, rew_l, done_l, tout_l = [], [], [], [], []
+    env.reset()
+    reconfigure(torch.ones(n, dtype=torch.bool, device=alg.device))
+    with torch.no_grad():
+      obs = env.get_observations()
+      for t in range(int(steps)):
+        label = controller(env, t).clamp(-1.0, 1.0)
+        a = actor(obs) if use_clone else label
+        obs_l.append(obs.clone()), act_l.append(label.clone())
+        if noise > 0:
+          a = a + noise * torch.randn(a.shape, generator=noise_gen, device=a.device)
+        _, r, d, ex = env.step(a.clamp(-1.0, 1.0))
+        d = d.bool()
+        reconfigure(d)
+        obs = env.get_observations()
+        rew_l.append(r.float()), done_l.append(d), tout_l.append(ex["time_outs"].bool())
+    data = {"rewards": torch.stack(rew_l), "dones": torch.stack(done_l), "time_outs": torch.stack(tout_l)}
+    return torch.stack(obs_l), torch.stack(act_l), obs, data
+
+  def fit(params, loss_fn, total):
+    opt = torch.optim.Adam(params, lr=lr)
+    for _ in range(int(updates)):
+      idx = torch.randint(total, (min(int(batch_size), total),), generator=gen).to(alg.device)
+      loss = loss_fn(idx)
+      opt.zero_grad()
+      loss.backward()
+      opt.step()
+
+  def action_err(O, A):
+    """Squared errors over the free actuators and their count."""
+    m = actor.mlp(actor.get_latent(O))
+    free = actor._free if actor._free is not None else torch.ones_like(m)
+    return ((m - A) ** 2) * free, free.sum().clamp(min=1.0)
+
+  def bc_loss(O, A):
+    err, k = action_err(O, A)
+    return err.sum() / k
+
+  O_all, A_all, returns = [], [], []
+  for k in range(int(dagger) + 1):
+    O, A, last, data = rollout(use_clone=k > 0)
+    returns.append(data["rewards"].sum(0).mean().item())
+    T = O.shape[0]
+    O_all.append(O.reshape(T * n)), A_all.append(A.reshape(T * n, -1))
+    if k == 0:
+      actor.train(), critic.train()
+      actor.update_normalization(torch.cat([O_all[0], last]))  # the critic shares this normaliser
+      actor.eval(), critic.eval()  # frozen from here (rsl-rl's normaliser updates only in train mode)
+    Ok, Ak = torch.cat(O_all), torch.cat(A_all)
+    fit(actor.mlp.parameters(), lambda i: bc_loss(Ok[i], Ak[i]), Ok.shape[0])
+  # the critic: PPO's targets of the last round's rollout (round 0's if no DAgger round)
+  values = lambda o: critic(o).view(-1)  # noqa: E731
+  out_layer = _last_linear(critic.mlp)
+  Olast = O_all[-1]
+  targets = None
+  for _ in range(int(value_rounds)):
+    with torch.no_grad():
+      v = values(Olast).view(T, n)
+      targets = _value_targets(v, values(last), data, alg.gamma, alg.lam).reshape(-1)
+      out_layer.bias += (targets - v.reshape(-1)).mean()  # returns are in the hundreds: shift the bias at once
+    fit(critic.mlp.parameters(), lambda i: ((values(Olast[i]) - targets[i]) ** 2).mean(), Olast.shape[0])
+  with torch.no_grad():
+    err, k = action_err(Ok, Ak)
+    out = {"samples": Ok.shape[0], "steps": int(steps), "dagger": int(dagger), "noise": noise,
+           "action_rms": ((Ak ** 2) * actor._free if actor._free is not None else Ak ** 2).sum().div(k).sqrt().item(),
+           "action_rmse": err.sum().div(k).sqrt().item(),
+           "controller_return_per_world": returns[0], "clone_return_per_world": returns[1:]}
+    if targets is not None:
+      out["value_rmse"] = (values(Olast) - targets).pow(2).mean().sqrt().item()
+      out["value_target_std"] = targets.std().item() if targets.numel() > 1 else 0.0
+  env.reset()
+  return out

@@ -459,6 +459,18 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
   (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),
   (["--num-envs", "0"], "positive integer"),
   (["--max-iterations", "-3"], "positive integer"),
+  (["--init-steps", "5"], "--init-steps 5 needs --init-controller"),
+  (["--init-dagger", "2"], "--init-dagger 2 needs --init-controller"),
+  (["--init-controller", "examples/fly_walk_scripted.py:flight_policy", "--configuration", "expert",
+    "--init-dagger", "-1"], "--init-dagger must be >= 0, got -1"),
+  (["--init-controller", "examples/fly_walk_scripted.py:trot_policy"], "needs --configuration expert"),
+  (["--init-controller", "examples/fly_walk_scripted.py:trot_policy", "--configuration", "expert", "--resume",
+    "--run-name", "r"], "--resume continues one"),
+  (["--init-controller", "examples/fly_walk_scripted.py:trot_policy", "--configuration", "expert", "--all-subtasks"],
+   "not --all-subtasks"),
+  (["--init-controller", "nope.py:f", "--configuration", "expert"], "controller file 'nope.py' does not exist"),
+  (["--init-controller", "examples/fly_walk_scripted.py:nope", "--configuration", "expert"], "no callable 'nope'"),
+  (["--init-controller", "examples/fly_walk_scripted.py", "--configuration", "expert"], "PATH.py:NAME"),
 ])
 def test_train_primitive_rejects_bad_input(args, msg):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), *args], capture_output=True,
@@ -482,3 +494,46 @@ def test_failed_export_leaves_nothing_half_written(tmp_path):
   assert sorted(p.name for p in out.iterdir()) == ["a.onnx", "meta.json"]
   assert json.loads((out / "meta.json").read_text()) == {"v": 1}
   assert not [p for p in tmp_path.iterdir() if p.name.startswith(".export-")]
+
+
+def test_controller_warm_start_clones_the_scripted_flight_that_flies():
+  """--init-controller (train/primitive.py): behaviour cloning with one DAgger round of
+  examples/fly_walk_scripted.py's flight (a PD hover controller, a function of the observed state
+  and terrain) into the mount drone's control tail. The controller lifts the drone from x 54 over
+  the 15-m mountain (its top at x 65-125) at ~3.7 m/s. The clone, run alone (deterministic mean,
+  fresh worlds, 6 s), must not crash, must climb above 12 m (the controller's altitude target is
+  3 m above the highest ground 15 m ahead: 18 m) and fly more than 5 m forward; a clone that only
+  hovers or drifts fails. Its mean is within 20 % of the actions' RMS on the samples, the action
+  std is left as it was, and the critic fits the clone's returns to within their standard
+  deviation. A learned design is refused, and so is a non-integer number of rounds."""
+  from l2r_warp.env import make_env
+  from l2r_warp.primitive import imitate_controller, load_controller
+  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+  from tasks import get_task
+
+  task = get_task("fly-walk-mount")
+  n = 8
+  env = make_env(task.id, n, device="cpu", subtask=1)
+  cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128), action_std=0.5)
+  runner = PrimitiveRunner(env, cfg, log_dir=None, device="cpu")
+  controller = load_controller(os.path.join(ROOT, "examples", "fly_walk_scripted.py") + ":flight_policy")
+  with pytest.raises(ValueError, match="fixed configuration"):
+    imitate_controller(runner.alg, env, controller, 10)
+  runner.alg.set_fixed_design(*env.configuration_tensors(task.subtasks[1].expert))
+  with pytest.raises(ValueError, match="dagger must be an integer >= 0, got 0.5"):
+    imitate_controller(runner.alg, env, controller, 10, dagger=0.5)
+  fit = imitate_controller(runner.alg, env, controller, 150, updates=1500, batch_size=512, dagger=1, value_rounds=2)
+  assert fit["samples"] == 2 * 150 * n and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
+  assert fit["value_rmse"] < fit["value_target_std"], fit
+  assert torch.allclose(runner.alg.get_policy().distribution.std_param, torch.full((28,), 0.5))
+
+  mask, angles = runner.alg.fixed_design
+  env.set_configuration(mask.bool().expand(n, -1), angles.expand(n, -1))
+  x0 = env.sim.qpos[:, 0].clone()
+  actor = runner.alg.actor.eval()
+  with torch.no_grad():
+    for _ in range(150):
+      _, _, dones, _ = env.step(actor(env.get_observations()))
+      assert not dones.any()
+  assert (env.sim.qpos[:, 2] > 12.0).all(), env.sim.qpos[:, 2]
+  assert ((env.sim.qpos[:, 0] - x0) > 5.0).all(), env.sim.qpos[:, 0] - x0

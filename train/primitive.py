@@ -43,8 +43,43 @@ def build_parser() -> argparse.ArgumentParser:
                       "with --resume, the resumed policy's std is reset to it")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None,
                  help="PPO's entropy coefficient (default: the task's, Tab. 6)")
+  p.add_argument("--init-controller", default=None, metavar="PATH.py:NAME",
+                 help="with --configuration expert: start the control tail from behaviour cloning of a scripted "
+                      "state-feedback controller NAME(env, step) -> actions (e.g. "
+                      "examples/fly_walk_scripted.py:flight_policy) with DAgger rounds, and its critic from the "
+                      "clone's returns (not in the paper)")
+  p.add_argument("--init-steps", type=positive, default=None,
+                 help="with --init-controller: control steps per world and round (default 200)")
+  p.add_argument("--init-dagger", type=int, default=None, metavar="ROUNDS",
+                 help="with --init-controller: DAgger rounds after the controller's own (default 1; 0: plain cloning)")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
+
+
+def check_init_flags(p: argparse.ArgumentParser, args) -> None:
+  """--init-controller starts a new expert-configuration primitive: not with --resume or a learned design."""
+  if args.init_controller is None:
+    for flag, v in (("--init-steps", args.init_steps), ("--init-dagger", args.init_dagger)):
+      if v is not None:
+        p.error(f"{flag} {v} needs --init-controller")
+    return
+  if args.init_dagger is not None and args.init_dagger < 0:
+    p.error(f"--init-dagger must be >= 0, got {args.init_dagger}")
+  if args.configuration != "expert":
+    p.error(f"--init-controller needs --configuration expert (the controller drives a fixed configuration), "
+            f"got --configuration {args.configuration}")
+  if args.resume:
+    p.error("--init-controller starts a new primitive and --resume continues one: pass one of them")
+  if args.all_subtasks:
+    p.error("--init-controller drives one sub-task's configuration: pass --subtask, not --all-subtasks")
+  if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+    p.error("--init-controller runs in one process (each torchrun rank would fit its own): not with torchrun")
+  from l2r_warp.primitive import load_controller
+
+  try:
+    load_controller(args.init_controller)
+  except ValueError as e:
+    p.error(f"--init-controller: {e}")
 
 
 def train_one(args, task, subtask: int, run_dir: str):
@@ -85,6 +120,22 @@ def train_one(args, task, subtask: int, run_dir: str):
 
       print(f"action std reset from {set_action_std(runner.alg.get_policy(), args.action_std):.3f} (mean) to "
             f"{args.action_std}")
+  if getattr(args, "init_controller", None):
+    from l2r_warp.evaluation import write_json
+    from l2r_warp.primitive import imitate_controller, load_controller
+
+    t_fit = time.time()
+    fit = imitate_controller(runner.alg, env, load_controller(args.init_controller), args.init_steps or 200,
+                             dagger=1 if args.init_dagger is None else args.init_dagger, seed=args.seed)
+    fit.update(controller=args.init_controller, seconds=round(time.time() - t_fit, 1))
+    print(f"[primitive] warm start from {args.init_controller}: {fit['samples']} samples in {fit['seconds']} s, "
+          f"action RMSE {fit['action_rmse']:.3f} (actions' RMS {fit['action_rms']:.3f}), critic RMSE "
+          f"{fit.get('value_rmse', float('nan')):.2f} (targets' std {fit.get('value_target_std', float('nan')):.2f}); "
+          f"return per world: controller {fit['controller_return_per_world']:.1f}, clone "
+          f"{[round(r, 1) for r in fit['clone_return_per_world']]}")
+    if rank == 0:
+      write_json(fit, os.path.join(out, "warm_start.json"))
+    env.reset()
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, steps0 = time.time(), runner.alg.env_steps
   runner.learn(args.max_iterations)
@@ -114,6 +165,7 @@ def main(argv=None) -> int:
     parser.error("--resume needs --run-name (the run to continue)")
   if args.gpus is not None and not args.all_subtasks:
     parser.error("--gpus goes with --all-subtasks")
+  check_init_flags(parser, args)
   run_name = args.run_name or time.strftime("%Y%m%d-%H%M%S")
   run_dir = os.path.join(args.log_dir, task.id, run_name)
   if args.gpus:

@@ -12,11 +12,12 @@ learning, as a bar for the primitives (RESULTS.md, 2026-12-16).
   python examples/fly_walk_scripted.py trot --seconds 10
   python examples/fly_walk_scripted.py flight --seconds 24 --pitch 0.15
 
-Both return actions in [-1, 1] for `ReconfigEnv.step` (motor gear 300 N m). `trot_policy` and
-`flight_policy` are the same as controllers (env, step) for a primitive's warm start:
+Both return actions in [-1, 1] for `ReconfigEnv.step` (motor gear 300 N m). `trot_feedback` (the
+trot with its phase read from the hubs' state) and `flight_policy` are controllers (env, step) of
+the state alone, which a primitive's warm start can clone (the clock-timed `trot` cannot be):
 
   python train/primitive.py --task fly-walk-mount --subtask 0 --configuration expert \
-    --init-controller examples/fly_walk_scripted.py:trot_policy
+    --init-controller examples/fly_walk_scripted.py:trot_feedback
 """
 
 import argparse
@@ -104,11 +105,6 @@ def trot_feedback(env: ReconfigEnv, step: int = 0, amplitude: float = 0.5, lift:
     target[:, names.index(f"{h}_p0")] = -lift * torch.cos(ph).clamp(min=0.0)
     target[:, names.index(f"{h}_n0")] = lift * (-torch.cos(ph)).clamp(min=0.0)
   return ((kp * (target - q) - kd * qd) / gear).clamp(-1.0, 1.0)
-
-
-def trot_policy(env: ReconfigEnv, step: int) -> torch.Tensor:
-  """The trot as a controller for `train/primitive.py --init-controller` (tunnel sub-tasks)."""
-  return trot(env, step * env.dt)
 
 
 def flight_policy(env: ReconfigEnv, step: int) -> torch.Tensor:

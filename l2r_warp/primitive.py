@@ -484,19 +484,14 @@ class MultiTailPPO(PPO):
 
 # ---------------------------------------------------------------------------------- warm start
 def load_controller(spec: str):
-  """A scripted controller from `PATH.py:NAME`: a callable (env, step) -> actions [N, nu] in [-1, 1]."""
-  import importlib.util
-  import os
+  """A scripted controller from `PATH.py:NAME`: a callable (env, step) -> actions [N, nu] in [-1, 1]
+  (the file is imported once, like a task file)."""
+  from tasks import import_file
 
   path, sep, name = spec.rpartition(":")
   if not (sep and path.endswith(".py") and name):
     raise ValueError(f"a controller is given as PATH.py:NAME, got {spec!r}")
-  if not os.path.isfile(path):
-    raise ValueError(f"controller file {path!r} does not exist")
-  mod_spec = importlib.util.spec_from_file_location("l2r_controller_" + os.path.basename(path)[:-3], os.path.abspath(path))
-  module = importlib.util.module_from_spec(mod_spec)
-  mod_spec.loader.exec_module(module)
-  fn = getattr(module, name, None)
+  fn = getattr(import_file(path, "controller file"), name, None)
   if not callable(fn):
     raise ValueError(f"controller file {path!r} has no callable {name!r}")
   return fn

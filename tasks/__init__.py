@@ -32,7 +32,7 @@ def list_tasks() -> list[str]:
   return list(_REGISTRY)
 
 
-_MODULES: dict[str, object] = {}  # task file (absolute path) -> its module, imported once
+_MODULES: dict[str, object] = {}  # a task or controller file (absolute path) -> its module, imported once
 _LOADED: dict[str, TaskSpec] = {}  # id -> a task file's TaskSpec
 
 
@@ -49,18 +49,24 @@ def get_task(task_id: str) -> TaskSpec:
                    "PATH.py[:NAME]")
 
 
-def load_task_file(path: str, name: str | None = None) -> TaskSpec:
-  """Imports a task file; returns its TaskSpec (the attribute NAME if given, else TASK, else the
-  file's only module-level TaskSpec), known by id from then on. The same file again: the same spec."""
+def import_file(path: str, what: str = "file"):
+  """The module of a Python file (a task file, a controller file), imported once per absolute path;
+  a missing file is a ValueError naming it as `what`."""
   full = os.path.abspath(path)
   if full not in _MODULES:
     if not os.path.isfile(full):
-      raise ValueError(f"task file {path!r} does not exist")
+      raise ValueError(f"{what} {path!r} does not exist")
     spec = importlib.util.spec_from_file_location("l2r_task_file_" + hashlib.sha1(full.encode()).hexdigest()[:12], full)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     _MODULES[full] = module
-  found = {k: v for k, v in vars(_MODULES[full]).items() if isinstance(v, TaskSpec)}
+  return _MODULES[full]
+
+
+def load_task_file(path: str, name: str | None = None) -> TaskSpec:
+  """Imports a task file; returns its TaskSpec (the attribute NAME if given, else TASK, else the
+  file's only module-level TaskSpec), known by id from then on. The same file again: the same spec."""
+  found = {k: v for k, v in vars(import_file(path, "task file")).items() if isinstance(v, TaskSpec)}
   if name is None:
     name = "TASK" if "TASK" in found else (next(iter(found)) if len(found) == 1 else None)
   if name is None or name not in found:

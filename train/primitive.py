@@ -134,8 +134,7 @@ def train_one(args, task, subtask: int, run_dir: str):
           f"return per world: controller {fit['controller_return_per_world']:.1f}, clone "
           f"{[round(r, 1) for r in fit['clone_return_per_world']]}")
     if rank == 0:
-      write_json(fit, os.path.join(out, "warm_start.json"))
-    env.reset()
+      write_json(fit, os.path.join(out, "warm_start.json"))  # imitate_controller leaves the worlds reset
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, steps0 = time.time(), runner.alg.env_steps
   runner.learn(args.max_iterations)

@@ -60,9 +60,13 @@ def trot(env: ReconfigEnv, t: float, amplitude: float = 0.5, lift: float = 0.6, 
 
 
 def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: float = 15.0,
-           hover: float = 0.45, kz: float = 0.05, kvz: float = 0.1, ka: float = 1.0, kw: float = 0.3) -> torch.Tensor:
+           hover: float = 0.45, kz: float = 0.05, kvz: float = 0.1, ka: float = 1.0, kw: float = 0.3,
+           headroom: float = 1.0, reach: float = 3.0, roof_kvz: float = 0.4) -> torch.Tensor:
   """Rotor commands of the PD hover controller: altitude target `clearance` above the highest
-  ground within `look` m ahead, pitch target `pitch` (rad, > 0 tilts the thrust forward), roll 0."""
+  ground within `look` m ahead, but `headroom` below the lowest ceiling within `reach` m (the
+  blade tips reach 2 m fore and aft: a take-off at a tunnel's exit skims out under its roof, with
+  the climb rate damped by `roof_kvz` instead of `kvz` there), pitch target `pitch` (rad, > 0
+  tilts the thrust forward), roll 0."""
   names = env.sim.lockable
   dev = env.sim.torch_device
   hubs = [names.index(f"{h}_hub") for h in HUBS]
@@ -76,7 +80,10 @@ def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: f
   theta = torch.asin((2 * (w * qy - qz * qx)).clamp(-1, 1))
   phi = torch.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx ** 2 + qy ** 2))
   ahead = torch.stack([env.ground(x + d) for d in range(int(look) + 1)]).amax(0)
-  collective = hover + kz * (ahead + clearance - z) - kvz * v[:, 2]
+  over = torch.stack([env.ceiling(x + reach * k / 4) for k in range(-4, 5)]).amin(0)
+  target = torch.minimum(ahead + clearance, over - headroom)
+  roofed = over - env.ground(x) < 5.0  # under a roof the climb rate is damped harder (no overshoot into it)
+  collective = hover + kz * (target - z) - torch.where(roofed, roof_kvz, kvz) * v[:, 2]
   tau_y = ka * (pitch - theta) - kw * v[:, 4]
   tau_x = -ka * phi - kw * v[:, 3]
   u = (collective[:, None] + tau_y[:, None] * rear + tau_x[:, None] * left).clamp(0.0, 1.0)

@@ -115,6 +115,8 @@ class ReconfigEnv(VecEnv):
     self._subtask_x = torch.tensor(
       [st.x if st.x is not None else seg[st.segment][0] + st.offset for st in task.subtasks], device=dev
     )
+    self._subtask_spread = torch.tensor([float(st.start_spread) for st in task.subtasks], device=dev)
+    self._spread = any(st.start_spread > 0 for st in task.subtasks)  # else no draw: other tasks' starts as before
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
@@ -243,6 +245,8 @@ class ReconfigEnv(VecEnv):
     x = self._subtask_x[sub]
     y = (torch.rand(n, generator=gen, device=dev) * 2 - 1) * t.start_y
     yaw = (torch.rand(n, generator=gen, device=dev) * 2 - 1) * t.start_yaw
+    if self._spread and self.subtask is not None:  # a primitive's episodes; the map's start is fixed
+      x = x - torch.rand(n, generator=gen, device=dev) * self._subtask_spread[sub]
     z = self.ground(x) + t.robot.start_height
     qpos = self._qpos0.expand(n, -1).clone()
     qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z

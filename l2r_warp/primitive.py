@@ -439,6 +439,7 @@ class MultiTailPPO(PPO):
     out["mask_optimizer_state_dict"] = self.mask_optimizer.state_dict()
     out["angle_optimizer_state_dict"] = self.angle_optimizer.state_dict()
     out["env_steps"] = self.env_steps
+    out["state_normalizer_until"] = self.actor.state_normalizer.until  # a buffer-less attribute: not in the state dict
     out["fixed_design"] = None if self.fixed_design is None else {
       "mask": self.fixed_design[0].bool().tolist(), "angles": self.fixed_design[1].tolist()}
     return out
@@ -450,6 +451,7 @@ class MultiTailPPO(PPO):
       self.mask_optimizer.load_state_dict(loaded_dict["mask_optimizer_state_dict"])
       self.angle_optimizer.load_state_dict(loaded_dict["angle_optimizer_state_dict"])
     self.env_steps = int(loaded_dict.get("env_steps", 0))
+    self.actor.state_normalizer.until = loaded_dict.get("state_normalizer_until")  # a warm start's stays frozen
     fixed = loaded_dict.get("fixed_design")
     self.fixed_design = None
     if fixed is not None:
@@ -511,9 +513,12 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
   executes its actions plus Gaussian `noise` (std, action units; as in DART) and ends with
   `updates` Adam steps on minibatches of `batch_size` over all rounds' samples (MSE over the
   actuators the configuration leaves free). The observation normaliser learns round 0 first and
-  is then frozen. The action std stays what it was, so PPO explores around the clone. The
-  controller must be a function of the state, which the policy observes: an open-loop one (a gait
-  timed by the clock) cannot be cloned (RESULTS.md, session 14).
+  is then frozen for good: PPO after the warm start does not move it either (rsl-rl updates it on
+  every rollout step, which moves the inputs of a clone whose actions must stay precise; on the
+  H200 in session 15 every world of a drone clone crashed within two PPO iterations of such
+  drift). The action std stays what it was, so PPO explores around the clone. The controller must
+  be a function of the state, which the policy observes: an open-loop one (a gait timed by the
+  clock) cannot be cloned (RESULTS.md, session 14).
 
   Returns the samples, the controller's and the clone's RMS action difference over free actuators
   (on all samples) and the actions' RMS, both rounds' returns per world, and the critic's RMSE
@@ -585,7 +590,9 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
     if k == 0:
       actor.train(), critic.train()
       actor.update_normalization(torch.cat([O_all[0], last]))  # the critic shares this normaliser
-      actor.eval(), critic.eval()  # frozen from here (rsl-rl's normaliser updates only in train mode)
+      norm = actor.state_normalizer
+      norm.until = int(norm.count)  # frozen from here on, PPO's rollouts included (and in checkpoints)
+      actor.eval(), critic.eval()
     Ok, Ak = torch.cat(O_all), torch.cat(A_all)
     fit(actor.mlp.parameters(), lambda i: bc_loss(Ok[i], Ak[i]), Ok.shape[0])
   # the critic: PPO's targets of the last round's rollout (round 0's if no DAgger round)

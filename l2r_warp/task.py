@@ -141,7 +141,10 @@ class TerrainCurriculum:
 class SubTask:
   """A sub-task starts on its sub-terrain: at `x` (default: where map segment `segment`
   begins, plus `offset`), with the domain expert's configuration for it. `curriculum`: how its
-  primitive's training eases the terrain (None: always the task's map)."""
+  primitive's training eases the terrain (None: always the task's map). `start_spread`: its
+  episodes start at x - U(0, start_spread) instead, spread back over where the robot arrives from
+  the sub-terrain before (a hierarchy hands over there, in whatever pose the previous primitive
+  stopped in); the heuristic scheduler still switches at x."""
 
   name: str
   expert: Configuration
@@ -149,6 +152,7 @@ class SubTask:
   offset: float = 0.0
   x: float | None = None
   curriculum: TerrainCurriculum | None = None
+  start_spread: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,6 +177,8 @@ class TaskSpec:
       raise ValueError(f"task {self.id}: needs at least one sub-task")
     names = set(self.robot.lockable)
     for st in self.subtasks:
+      if not st.start_spread >= 0.0:
+        raise ValueError(f"task {self.id}: sub-task {st.name} start_spread must be >= 0 m, got {st.start_spread}")
       bad = sorted(set(st.expert.locks) - names)
       if bad:
         raise ValueError(f"task {self.id}: expert configuration {st.expert.name} locks unknown joints {bad}")

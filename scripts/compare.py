@@ -10,7 +10,9 @@ Writes all evaluations as one JSON ({"runs": {name: evaluate.py's JSON}, "best_p
 seed), "training": each component's run.json (command, card, iterations, env steps,
 wall-clock)}) and a markdown table (median S over seeds, its std across seeds, mean switches per
 episode), printed and, with --markdown, written to a file. Without a scheduler
-checkpoint the hierarchy row is left out.
+checkpoint the hierarchy row is left out. --lookaheads 5 adds the heuristic looking 5 m ahead (a
+rule keyed to where the previous primitive stops, e.g. fly-walk-mount's walker at the tunnel's
+exit, 3.6 m short of the drone's sub-task, which the task's 2-m rule never reaches).
 """
 
 from __future__ import annotations
@@ -83,6 +85,9 @@ def main(argv=None) -> int:
   add_rollout_args(p)
   p.add_argument("--json", required=True)
   p.add_argument("--markdown", default=None)
+  p.add_argument("--lookaheads", type=float, nargs="+", default=[],
+                 help="also the heuristic at these lookaheads (m), as rows 'heuristic (L m)'; the hierarchy then "
+                      "beats the heuristic only if it beats every heuristic row")
   args = p.parse_args(argv)
   task = resolve_task(p, args)
   if not os.path.isdir(args.policy):
@@ -96,6 +101,8 @@ def main(argv=None) -> int:
     if latest_checkpoint(os.path.join(args.policy, "scheduler")):
       runs["hierarchy"] = evaluate(task, args.policy, "hierarchy", **kw)
     runs["heuristic"] = evaluate(task, args.policy, "heuristic", **kw)
+    for la in args.lookaheads:
+      runs[f"heuristic ({la:g} m)"] = evaluate(task, args.policy, "heuristic", lookahead=la, **kw)
     for i in subtasks:
       runs[f"primitive {i} ({task.subtasks[i].name})"] = evaluate(task, args.policy, "primitive", subtask=i, **kw)
   except EvaluationError as err:
@@ -105,12 +112,13 @@ def main(argv=None) -> int:
   summary = {"best_primitive": best, "hierarchy_beats": None}
   if "hierarchy" in runs:
     h = runs["hierarchy"]["median_S"]
-    summary["hierarchy_beats"] = {"best_primitive": h > prims[best]["median_S"], "heuristic": h > runs["heuristic"]["median_S"]}
+    rules = [k for k in runs if k.startswith("heuristic")]  # the task's lookahead and any --lookaheads
+    summary["hierarchy_beats"] = {"best_primitive": h > prims[best]["median_S"],
+                                  "heuristic": all(h > runs[k]["median_S"] for k in rules)}
     # the stricter reading: higher at every seed (same seed = same start states for both policies)
     hs = runs["hierarchy"]["seeds"]
-    summary["hierarchy_beats_every_seed"] = {
-      name: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)
-      for name, other in (("best_primitive", best), ("heuristic", "heuristic"))}
+    higher = lambda other: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)  # noqa: E731
+    summary["hierarchy_beats_every_seed"] = {"best_primitive": higher(best), "heuristic": all(higher(k) for k in rules)}
   training = training_info(args.policy, subtasks)
   write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary, "training": training}, args.json)
   md = table(task.id, runs, summary) + training_table(training)

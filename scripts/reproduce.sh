@@ -22,7 +22,8 @@
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}, all of them in $OUT_DIR/RESULTS.md; $OUT_DIR/DONE once finished.
-# STOP_AFTER=primitives ends the run after the primitives (no scheduler, no comparison).
+# STOP_AFTER=primitives ends the run after the primitives (no scheduler, no comparison). COMPARE_EXTRA: more
+# flags for scripts/compare.py (e.g. "--lookaheads 5": the heuristic at a 5-m lookahead as well).
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 read -r -a PRIM_ITERS <<< "${PRIM_ITERATIONS:-}"
@@ -134,7 +135,7 @@ dev=()
 for t in $TASKS; do
   run="$OUT_DIR/runs/$t/pipeline"
   # shellcheck disable=SC2086
-  python scripts/compare.py --task "$t" --policy "$run" --episodes "$EPISODES" --seeds $SEEDS "${dev[@]}" \
+  python scripts/compare.py --task "$t" --policy "$run" --episodes "$EPISODES" --seeds $SEEDS "${dev[@]}" ${COMPARE_EXTRA:-} \
     --json "$run/compare.json" --markdown "$run/compare.md" > "$OUT_DIR/logs/${t}_compare.log" 2>&1
   cat "$run/compare.md"
   { echo; echo "## $t"; echo; cat "$run/compare.md"; } >> "$OUT_DIR/RESULTS.md"

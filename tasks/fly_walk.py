@@ -83,13 +83,18 @@ HORIZON = 40.0
 # face). Without it, 16 M env steps (RESULTS.md, 2026-12-16) learned a tilted climb into a crash:
 # a 15 m wall 11 m ahead pays the up term for climbing long before forward flight pays anything.
 MOUNT_CURRICULUM = TerrainCurriculum(promote=30.0, demote=8.0, start=0.3, step=0.1)
+# the drone's episodes start anywhere in x 50-54 (start_spread 4 m back from its sub-task's start
+# at x 54): a hierarchy hands over from the walker where it stops, at the tunnel's exit (x ~50.4,
+# RESULTS.md session 15), with the rear rotors still under the roof; a drone that only ever took
+# off at x 54 climbed straight into it there.
 
 MOUNT = TaskSpec(
   id="fly-walk-mount",
   robot=robot(),
   map=Map([Tunnel(50.0, 1.4), Plane(15.0), Mountain(60.0, 15.0), Plane(20.0), Tunnel(100.0, 1.4)],
           x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
-  subtasks=[SubTask("tunnel", WALKER, segment=0), SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM),
+  subtasks=[SubTask("tunnel", WALKER, segment=0),
+            SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM, start_spread=4.0),
             SubTask("tunnel-2", WALKER, segment=4)],
   horizon=HORIZON,
   sim=SIM,

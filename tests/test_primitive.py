@@ -506,14 +506,24 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   hovers or drifts fails. Its mean is within 20 % of the actions' RMS on the samples, the action
   std is left as it was, and the critic fits the clone's returns to within their standard
   deviation. A learned design is refused, and so is a non-integer number of rounds."""
-  from l2r_warp.env import make_env
+  import dataclasses
+
+  from l2r_warp.env import ReconfigEnv, make_env
   from l2r_warp.primitive import imitate_controller, load_controller
   from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
   from tasks import get_task
 
   task = get_task("fly-walk-mount")
   n = 8
-  env = make_env(task.id, n, device="cpu", subtask=1)
+  # the drone's episodes start spread over x 50-54 (SubTask.start_spread), its sub-task starts at 54
+  spread = make_env(task.id, n, device="cpu", subtask=1).sim.qpos[:, 0]
+  assert ((spread >= 50.0) & (spread <= 54.0)).all() and spread.max() - spread.min() > 1.0, spread
+  with pytest.raises(ValueError, match="start_spread must be >= 0 m, got -1.0"):
+    dataclasses.replace(task, subtasks=[dataclasses.replace(task.subtasks[1], start_spread=-1.0)])
+  # the clone from x 54 (the flight from under the tunnel's roof is slower to climb: RESULTS.md)
+  task = dataclasses.replace(task, subtasks=[*task.subtasks[:1], dataclasses.replace(task.subtasks[1], start_spread=0.0),
+                                             *task.subtasks[2:]])
+  env = ReconfigEnv(task, n, device="cpu", subtask=1)
   cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128), action_std=0.5)
   runner = PrimitiveRunner(env, cfg, log_dir=None, device="cpu")
   controller = load_controller(os.path.join(ROOT, "examples", "fly_walk_scripted.py") + ":flight_policy")
@@ -526,6 +536,17 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   assert fit["samples"] == 2 * 150 * n and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
   assert fit["value_rmse"] < fit["value_target_std"], fit
   assert torch.allclose(runner.alg.get_policy().distribution.std_param, torch.full((28,), 0.5))
+  # the normaliser stays frozen under PPO (train mode) and through a checkpoint
+  norm = runner.alg.actor.state_normalizer
+  mean0, count0 = norm.mean, int(norm.count)
+  saved = runner.alg.save()
+  runner.alg.train_mode()
+  runner.alg.actor.update_normalization({"state": env.get_observations()["state"] + 5.0})
+  assert int(norm.count) == count0 and torch.equal(norm.mean, mean0)
+  norm.until = None
+  runner.alg.load(saved, None, True)
+  assert norm.until == count0 == 150 * n + n, (norm.until, count0)  # round 0 and its last state
+  runner.alg.eval_mode()
 
   mask, angles = runner.alg.fixed_design
   env.set_configuration(mask.bool().expand(n, -1), angles.expand(n, -1))

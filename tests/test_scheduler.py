@@ -253,6 +253,17 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     assert r["device"].startswith("cpu") and r["num_envs"] == 2 and r["iterations"] == 1
     assert r["env_steps"] == 2 * 2 and 0 < r["wall_clock_s"] < 900
   assert "| scheduler | cpu" in md and "train/pipeline.py" in md
+  # compare.py --lookaheads: a heuristic row per lookahead; beating "the heuristic" means beating every row
+  sys.path.insert(0, os.path.join(ROOT, "scripts"))
+  from compare import main as compare_main
+
+  cj = tmp_path / "c2.json"
+  assert compare_main(["--task", "car-leg-narrow", "--policy", str(rd), "--episodes", "2", "--seeds", "0", "--device", "cpu",
+                       "--interval", "3", "--seconds", "0.24", "--lookaheads", "7.5", "--json", str(cj)]) == 0
+  c2 = json.loads(cj.read_text())
+  assert list(c2["runs"])[:3] == ["hierarchy", "heuristic", "heuristic (7.5 m)"] and c2["runs"]["heuristic (7.5 m)"]["lookahead"] == 7.5
+  h = c2["runs"]["hierarchy"]["median_S"]
+  assert c2["hierarchy_beats"]["heuristic"] == (h > c2["runs"]["heuristic"]["median_S"] and h > c2["runs"]["heuristic (7.5 m)"]["median_S"])
   # export everything from the run's checkpoints; the hierarchy then runs from ONNX alone
   ex = [sys.executable, os.path.join(ROOT, "scripts", "export_onnx.py"), "--task", "car-leg-narrow", "--run", str(rd),
         "--hierarchy"]

@@ -344,6 +344,8 @@ class ReconfigEnv(VecEnv):
     rew = forward
     if r.updown:
       ground_x, ceil_x = self.ground(x), self.ceiling(x)
+      if r.updown_reach > 0:  # the lowest ceiling over the robot's reach: in a tunnel while any of it is
+        ceil_x = torch.stack([self.ceiling(x + r.updown_reach * k / 4) for k in range(-4, 5)]).amin(0)
       ahead = x + r.updown_lookahead
       covered = (ceil_x - ground_x < r.updown_threshold) | (ground_x > r.updown_threshold)
       descend = self.ceiling(ahead) - self.ground(ahead) < r.updown_threshold

@@ -51,13 +51,20 @@ class RewardParams:
   rewards the change of min(z, cap) with cap = the highest ground over [x, x + lookahead] plus
   the clearance. The paper's term pays dz/dt in open sky without bound, so its best return is
   to climb for ever (a drone that never flies forward); capped, climbing pays only until the
-  robot clears the terrain ahead, and as a potential difference no fall-and-climb cycle pays."""
+  robot clears the terrain ahead, and as a potential difference no fall-and-climb cycle pays.
+
+  `updown_reach` (ours; 0 = the paper's gate at x alone): the robot counts as in a tunnel while
+  a ceiling lies within this many metres of x (sampled every reach / 4), i.e. while any part of
+  it is under a roof. At x alone, a walker leaving a tunnel towards a mountain stops paying for
+  forward motion (the climb case) once its centre is out, with its rear still under the roof,
+  where a drone cannot take off."""
 
   forward: float = 1.0
   updown: float = 0.0
   updown_lookahead: float = 25.0
   updown_threshold: float = 5.0
   updown_clearance: float | None = None
+  updown_reach: float = 0.0
   heading: float = 0.0
   energy: float = 0.0
   crash_penalty: float = 10.0
@@ -175,6 +182,8 @@ class TaskSpec:
   def __post_init__(self):
     if not self.subtasks:
       raise ValueError(f"task {self.id}: needs at least one sub-task")
+    if not self.reward.updown_reach >= 0.0:
+      raise ValueError(f"task {self.id}: reward updown_reach must be >= 0 m, got {self.reward.updown_reach}")
     names = set(self.robot.lockable)
     for st in self.subtasks:
       if not st.start_spread >= 0.0:

@@ -2,7 +2,9 @@
 (TASKS.md Sec. 1-2).
 
 Reward: the paper's up/down term on the mount, capped 2 m above the terrain ahead (RewardParams.
-updown_clearance: the uncapped term pays a drone to climb for ever instead of flying forward).
+updown_clearance: the uncapped term pays a drone to climb for ever instead of flying forward), with
+the tunnel's gate over the robot's whole length (updown_reach: the walker is paid to walk out until
+its rear rotors are clear of the roof, where the drone can take off).
 
 Robot: H-frame of three capsules (2 m, r 0.06; rails along x at y = +-1, crossbar along y),
 four posts (0.3 m) at the corners carrying a rotor hub (hinge about z, unlimited). Each hub
@@ -99,7 +101,8 @@ MOUNT = TaskSpec(
   horizon=HORIZON,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.04, eps_start=0.05, eps_end=0.01),
-  reward=RewardParams(updown=0.8, updown_clearance=2.0, crash_penalty=20.0),
+  # in the tunnel while any of the robot (frame 1 m, blades 0.96 m past it) is under the roof
+  reward=RewardParams(updown=0.8, updown_clearance=2.0, updown_reach=2.5, crash_penalty=20.0),
   termination=TerminationParams(min_height=-1.0),
   obs=OBS,
   start_y=0.0,

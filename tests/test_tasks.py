@@ -323,6 +323,30 @@ def test_updown_term_is_capped_above_the_terrain_ahead():
   for _ in range(4):
     _, r, _, _ = paper.step(torch.zeros(1, paper.num_actions))
   assert r[0].item() < -0.5
+  # updown_reach 2.5: at x 51.5 the robot's centre has left the tunnel (its roof ends at x 50) but
+  # its rear has not, so forward motion (1 m/s, 0.6 m up) still pays dx/dt (within 5 %); gated at
+  # x alone (reach 0) the mountain 15 m high 25 m ahead zeroes it (the climb case): what is left
+  # is the up term of the free fall, 0.8 dz/dt (within 2 %; in the tunnel there is none)
+  assert task.reward.updown_reach == 2.5
+  q2 = q.clone()
+  q2[:, 0], q2[:, 2] = 51.5, 0.6
+  v = torch.zeros(2, env.sim.mjm.nv)
+  v[:, 0] = 1.0
+  at_x = ReconfigEnv(dataclasses.replace(task, reward=dataclasses.replace(task.reward, updown_reach=0.0)), 2,
+                     device="cpu", subtask=1)
+  for e in (env, at_x):
+    e.set_expert_configuration(1)
+    e.sim.reset(qpos=q2, qvel=v)
+    e._last_z.copy_(q2[:, 2]), e._last_x.copy_(q2[:, 0])
+  x_prev, z_prev = q2[0, 0].item(), q2[0, 2].item()
+  _, r_reach, _, _ = env.step(torch.zeros(2, env.num_actions))
+  _, r_at_x, _, _ = at_x.step(torch.zeros(2, at_x.num_actions))
+  vx = (env.sim.qpos[0, 0].item() - x_prev) / env.dt
+  vz = (at_x.sim.qpos[0, 2].item() - z_prev) / at_x.dt
+  assert vx > 0.9 and r_reach[0].item() == pytest.approx(vx, rel=0.05), (vx, r_reach)
+  assert vz < -0.1 and r_at_x[0].item() == pytest.approx(0.8 * vz, rel=0.02), (vz, r_at_x)
+  with pytest.raises(ValueError, match="updown_reach must be >= 0 m, got -1.0"):
+    dataclasses.replace(task, reward=dataclasses.replace(task.reward, updown_reach=-1.0))
 
 
 def test_wheel_leg_five_bar_loops_hold_the_locked_height():

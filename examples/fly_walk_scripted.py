@@ -80,7 +80,7 @@ def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: f
   theta = torch.asin((2 * (w * qy - qz * qx)).clamp(-1, 1))
   phi = torch.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx ** 2 + qy ** 2))
   ahead = torch.stack([env.ground(x + d) for d in range(int(look) + 1)]).amax(0)
-  over = torch.stack([env.ceiling(x + reach * k / 4) for k in range(-4, 5)]).amin(0)
+  over = env.lowest_ceiling(x, reach)
   target = torch.minimum(ahead + clearance, over - headroom)
   roofed = over - env.ground(x) < 5.0  # under a roof the climb rate is damped harder (no overshoot into it)
   collective = hover + kz * (target - z) - torch.where(roofed, roof_kvz, kvz) * v[:, 2]

@@ -157,6 +157,11 @@ class ReconfigEnv(VecEnv):
       return c
     return torch.where(self._profile(self._ceiling_open, x), self.ground(x) + NO_CEILING, c)
 
+  def lowest_ceiling(self, x, reach: float):
+    """The lowest ceiling over [x - reach, x + reach], sampled every reach / 4: a robot reaching
+    `reach` metres fore and aft of x is under a roof wherever this is."""
+    return torch.stack([self.ceiling(x + reach * k / 4) for k in range(-4, 5)]).amin(0)
+
   def surface(self, x):
     w = self._profile(self._surface, x)
     if self._scale is None:
@@ -344,8 +349,8 @@ class ReconfigEnv(VecEnv):
     rew = forward
     if r.updown:
       ground_x, ceil_x = self.ground(x), self.ceiling(x)
-      if r.updown_reach > 0:  # the lowest ceiling over the robot's reach: in a tunnel while any of it is
-        ceil_x = torch.stack([self.ceiling(x + r.updown_reach * k / 4) for k in range(-4, 5)]).amin(0)
+      if r.updown_reach > 0:  # in a tunnel while any of the robot is
+        ceil_x = self.lowest_ceiling(x, r.updown_reach)
       ahead = x + r.updown_lookahead
       covered = (ceil_x - ground_x < r.updown_threshold) | (ground_x > r.updown_threshold)
       descend = self.ceiling(ahead) - self.ground(ahead) < r.updown_threshold

@@ -24,7 +24,8 @@ class EvaluationError(ValueError):
 
 def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
              device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25,
-             start_subtask: int | None = None, lookahead: float | None = None) -> dict:
+             start_subtask: int | None = None, lookahead: float | None = None,
+             controllers: dict[int, str] | None = None) -> dict:
   """S per episode for each seed (one episode per world, `episodes` worlds per seed), per-seed
   medians, their median and standard deviation across seeds, the switches made and where (x).
   All seeds run in one batch, each seed's group of worlds started from that seed
@@ -32,7 +33,10 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
   at full height); S is still measured from the map's start. `lookahead`: the heuristic's, in
-  metres (default: the task's SchedulerParams.lookahead), for a sweep of the ablation's rule."""
+  metres (default: the task's SchedulerParams.lookahead), for a sweep of the ablation's rule.
+  `controllers` {subtask: "PATH.py:NAME"}: scripted controllers in place of (or, where the run
+  has none, as) those sub-tasks' primitives, in their expert configurations (modes primitive and
+  heuristic: a learned scheduler knows only its run's primitives)."""
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
@@ -57,6 +61,10 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     n_sub = len((get_task(task) if isinstance(task, str) else task).subtasks)
     if not 0 <= start_subtask < n_sub:
       raise EvaluationError(f"start_subtask must be in [0, {n_sub}), got {start_subtask}")
+  controllers = dict(controllers or {})
+  if controllers and mode == "hierarchy":
+    raise EvaluationError(f"controllers {controllers} replace primitives: they need mode primitive or heuristic "
+                          "(a learned scheduler was trained over its run's own primitives)")
   seeds = list(seeds)
   if not seeds:
     raise EvaluationError("seeds must name at least one seed, got none")
@@ -65,10 +73,13 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     results["subtask"] = subtask
   if start_subtask is not None:
     results["start_subtask"] = start_subtask
+  if controllers:
+    results["controllers"] = {str(k): v for k, v in sorted(controllers.items())}
   E = episodes
   try:  # every seed in one batch: a group of `episodes` worlds per seed, started from that seed
-    senv = make_scheduler_env(task, policy_dir, E * len(seeds), device, seeds[0], interval, start_subtask=start_subtask)
-  except ValueError as err:  # a run without that sub-task's primitive
+    senv = make_scheduler_env(task, policy_dir, E * len(seeds), device, seeds[0], interval, start_subtask=start_subtask,
+                              controllers=controllers)
+  except ValueError as err:  # a run without that sub-task's primitive, a bad controller
     raise EvaluationError(str(err)) from None
   e = senv.env
   if mode == "primitive":

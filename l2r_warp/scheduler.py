@@ -123,6 +123,27 @@ class Primitive(nn.Module):
     return self.actor(obs)  # deterministic mean
 
 
+class ScriptedPrimitive(nn.Module):
+  """A scripted controller in place of a trained primitive (scripts/evaluate.py --controller): a
+  callable `fn(env, step)` -> actions [N, nu] in [-1, 1], like train/primitive.py's
+  --init-controller, driving the robot in its sub-task's expert configuration. `step` counts the
+  control steps since the primitive was built (every control step calls every primitive once)."""
+
+  def __init__(self, fn, env: ReconfigEnv, subtask: int, spec: str):
+    super().__init__()
+    mask, angles = env.configuration_tensors(env.task.subtasks[subtask].expert)
+    self.register_buffer("mask", mask.float())
+    self.register_buffer("angles", angles.float())
+    self.fn, self.env, self.subtask, self.path = fn, env, subtask, spec
+    self.step = 0
+
+  @torch.no_grad()
+  def control(self, obs: TensorDict) -> torch.Tensor:
+    act = self.fn(self.env, self.step).clamp(-1.0, 1.0)
+    self.step += 1
+    return act
+
+
 def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   ckpt = torch.load(path, map_location=env.sim.torch_device, weights_only=False)
   cfg = (ckpt.get("infos") or {}).get("train_cfg")
@@ -160,17 +181,32 @@ def _subtask_start_obs(env: ReconfigEnv, subtask: int) -> torch.Tensor:
   return terrain.clamp(-o.clip, o.clip)
 
 
-def load_primitives(run_dir: str, env: ReconfigEnv) -> list[Primitive]:
+def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] | None = None) -> list[Primitive]:
+  """The run's primitives (subtask_<i>/, latest checkpoint each), ordered by sub-task.
+  `controllers` {subtask: "PATH.py:NAME"}: scripted controllers (ScriptedPrimitive) in place of,
+  or in addition to, those sub-tasks' trained primitives."""
+  from l2r_warp.primitive import load_controller
+
+  controllers = dict(controllers or {})
+  n_sub = len(env.task.subtasks)
+  for k in controllers:
+    if not 0 <= k < n_sub:
+      raise ValueError(f"controller for subtask {k}: subtask must be in [0, {n_sub})")
   dirs = sorted(glob.glob(os.path.join(run_dir, "subtask_*")), key=lambda p: int(p.rsplit("_", 1)[1]))
-  if not dirs:
+  if not dirs and not controllers:
     raise FileNotFoundError(f"no subtask_<i>/ directories with primitives in {run_dir}")
-  prims = []
+  prims = {}
   for d in dirs:
+    k = int(d.rsplit("_", 1)[1])
+    if k in controllers:
+      continue
     path = latest_checkpoint(d)
     if path is None:
       raise FileNotFoundError(f"no model_*.pt checkpoint in {d}")
-    prims.append(load_primitive(path, env, int(d.rsplit("_", 1)[1])))
-  return prims
+    prims[k] = load_primitive(path, env, k)
+  for k, spec in controllers.items():
+    prims[k] = ScriptedPrimitive(load_controller(spec), env, k, spec)
+  return [prims[k] for k in sorted(prims)]
 
 
 def primitive_index(primitives, subtask: int) -> int | None:
@@ -436,14 +472,16 @@ def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_inte
 
 
 def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, seed: int = 0, interval=None,
-                       switch_penalty=None, start_subtask: int | None = None) -> SchedulerEnv:
+                       switch_penalty=None, start_subtask: int | None = None,
+                       controllers: dict[int, str] | None = None) -> SchedulerEnv:
   """A SchedulerEnv over the whole map of `task` (an id or TaskSpec) with the K primitives of
   the run directory `primitives_dir` (subtask_<i>/model_*.pt), frozen. `start_subtask`: episodes
-  start where that sub-task starts, in its primitive's configuration (default: the map's start)."""
+  start where that sub-task starts, in its primitive's configuration (default: the map's start).
+  `controllers`: scripted controllers in place of sub-tasks' primitives (load_primitives)."""
   from l2r_warp.env import make_env
 
   env = make_env(task if isinstance(task, str) else task.id, num_envs, device=device, seed=seed, subtask=start_subtask)
-  prims = load_primitives(primitives_dir, env)
+  prims = load_primitives(primitives_dir, env, controllers)
   initial = 0
   if start_subtask is not None:
     initial = primitive_index(prims, start_subtask)

@@ -5,6 +5,8 @@
   python scripts/evaluate.py ... --mode primitive --subtask 1     # one primitive, no switching
   python scripts/evaluate.py ... --mode primitive --subtask 1 --start-subtask 1   # ... from its sub-task's start
   python scripts/evaluate.py ... --mode heuristic                  # the rule-based scheduler
+  python scripts/evaluate.py ... --mode heuristic --controller 1=examples/fly_walk_scripted.py:flight_policy
+                                   # a scripted controller in place of sub-task 1's primitive
   python scripts/compare.py --task car-leg-stairs --policy RUN     # all of them, as a table
 
 --policy is a pipeline run directory (subtask_<i>/ primitives, scheduler/ for the hierarchy).
@@ -52,15 +54,27 @@ def main(argv=None) -> int:
                       "e.g. --mode primitive --subtask 1 --start-subtask 1: a primitive on its own sub-terrain")
   p.add_argument("--lookahead", type=float, default=None,
                  help="with --mode heuristic: how far ahead (m) it looks for the next sub-terrain (default: the task's)")
+  p.add_argument("--controller", action="append", default=[], metavar="SUBTASK=PATH.py:NAME",
+                 help="a scripted controller (env, step) -> actions in [-1, 1] in place of that sub-task's primitive, "
+                      "in its expert configuration (modes primitive and heuristic; repeatable)")
   p.add_argument("--json", required=True)
   p.add_argument("--video", default=None, help="also render world 0's episode of the first seed to this .mp4 "
                  "(headless: OSMesa or EGL; needs the [render] extra)")
   p.add_argument("--fps", type=positive, default=25)
   args = p.parse_args(argv)
   task = resolve_task(p, args)
+  controllers = {}
+  for c in args.controller:
+    k, sep, spec = c.partition("=")
+    if not (sep and k.strip().lstrip("-").isdigit() and spec):
+      p.error(f"--controller is given as SUBTASK=PATH.py:NAME, got {c!r}")
+    if int(k) in controllers:
+      p.error(f"--controller: subtask {int(k)} is given twice")
+    controllers[int(k)] = spec
   try:
     results = evaluate(task, args.policy, args.mode, args.subtask, args.episodes, args.seeds, args.device, args.interval,
-                       args.seconds, args.video, args.fps, start_subtask=args.start_subtask, lookahead=args.lookahead)
+                       args.seconds, args.video, args.fps, start_subtask=args.start_subtask, lookahead=args.lookahead,
+                       controllers=controllers)
   except EvaluationError as err:
     p.error(str(err))
   write_json(results, args.json)

@@ -234,6 +234,24 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert evaluate(narrow, str(rd), "heuristic", seeds=[1], lookahead=7.5, **kw)["lookahead"] == 7.5
   with pytest.raises(EvaluationError, match="lookahead 7.5 is the heuristic's"):
     evaluate(narrow, str(rd), "primitive", episodes=2, device="cpu", lookahead=7.5)
+  # a scripted controller in place of a primitive (--controller): zero actions in the plane's expert
+  # configuration (the car) leave it at rest where it starts, and it is called once per control step
+  ctl = tmp_path / "ctl.py"
+  ctl.write_text("import torch\nSTEPS = []\n\ndef still(env, step):\n  STEPS.append(step)\n"
+                 "  return torch.zeros(env.num_envs, env.num_actions)\n")
+  from tasks import import_file
+
+  r0 = evaluate(narrow, str(rd), "primitive", subtask=0, seeds=[0], controllers={0: f"{ctl}:still"}, **kw)
+  assert r0["controllers"] == {"0": f"{ctl}:still"} and import_file(str(ctl)).STEPS == list(range(6))  # 0.24 s / 0.04 s
+  assert all(abs(v) < 0.02 / r0["L_map"] for v in r0["seeds"]["0"]["S"]), r0["seeds"]["0"]["S"]  # < 2 cm from the start
+  rh = evaluate(narrow, str(rd), "heuristic", seeds=[0], controllers={1: f"{ctl}:still"}, **kw)  # beside a trained one
+  assert rh["controllers"] == {"1": f"{ctl}:still"} and len(rh["seeds"]["0"]["S"]) == 2
+  for ctls, msg in (({2: f"{ctl}:still"}, r"subtask must be in \[0, 2\)"), ({0: f"{ctl}:nothing"}, "has no callable 'nothing'"),
+                    ({0: "ctl.txt:still"}, "PATH.py:NAME")):
+    with pytest.raises(EvaluationError, match=msg):
+      evaluate(narrow, str(rd), "primitive", seeds=[0], controllers=ctls, **kw)
+  with pytest.raises(EvaluationError, match="need mode primitive or heuristic"):
+    evaluate(narrow, str(rd), "hierarchy", seeds=[0], controllers={0: f"{ctl}:still"}, **kw)
   # --compare ran scripts/compare.py: every policy of the run in one table, the hierarchy against the others
   c = json.loads((rd / "compare.json").read_text())
   names = ["hierarchy", "heuristic", "primitive 0 (plane)", "primitive 1 (lane)"]
@@ -304,6 +322,10 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
     res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
                           "--primitives", str(tmp_path), *flags], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and msg in res.stderr, res.stderr
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow",
+                        "--policy", str(tmp_path), "--controller", "x.py:f", "--json", str(tmp_path / "e.json")],
+                       capture_output=True, text=True, env=env, timeout=120)
+  assert res.returncode == 2 and "--controller is given as SUBTASK=PATH.py:NAME, got 'x.py:f'" in res.stderr, res.stderr
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--scheduler-init-decisions", "3"],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "--scheduler-init-decisions 3 needs --scheduler-init heuristic" in res.stderr, res.stderr

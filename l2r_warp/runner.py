@@ -22,10 +22,18 @@ from l2r_warp.task import TaskSpec
 def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool = True, control_hidden=(1024, 1024, 1024),
                         design_hidden=(512, 512, 512), num_steps_per_env: int = 24, save_interval: int = 50,
                         logger: str = "tensorboard", action_std: float | None = None,
-                        entropy_coef: float | None = None) -> dict:
-  """rsl-rl's config of a task's primitive. `action_std` / `entropy_coef` override the task's
-  TrainParams (the control tail's initial std; Tab. 6's entropy coefficient)."""
+                        entropy_coef: float | None = None, learning_rate: float | None = None,
+                        lr_schedule: str = "adaptive") -> dict:
+  """rsl-rl's config of a task's primitive. `action_std` / `entropy_coef` / `learning_rate`
+  override the task's TrainParams (the control tail's initial std; Tab. 6's entropy coefficient;
+  PPO's Adam step). `lr_schedule`: rsl-rl's "adaptive" (the step grows 1.5x per minibatch while
+  the KL is below desired_kl / 2, up to 1e-2) or "fixed"."""
   tr = task.train
+  if lr_schedule not in ("adaptive", "fixed"):
+    raise ValueError(f"lr_schedule must be 'adaptive' or 'fixed', got {lr_schedule!r}")
+  learning_rate = tr.learning_rate if learning_rate is None else float(learning_rate)
+  if not learning_rate > 0:
+    raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
   action_std = tr.action_std if action_std is None else action_std
   entropy_coef = tr.entropy_coef if entropy_coef is None else entropy_coef
   return {
@@ -36,9 +44,9 @@ def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool
     "obs_groups": {"actor": ["state", "task", "design"], "critic": ["state", "task", "design"]},
     "algorithm": {
       "class_name": "l2r_warp.primitive:MultiTailPPO",
-      "learning_rate": tr.learning_rate, "entropy_coef": entropy_coef, "num_learning_epochs": 5,
+      "learning_rate": learning_rate, "entropy_coef": entropy_coef, "num_learning_epochs": 5,
       "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0,
-      "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01,
+      "max_grad_norm": 1.0, "schedule": lr_schedule, "desired_kl": 0.01,
       "eps_greedy": eps_greedy, "eps_start": tr.eps_start, "eps_end": tr.eps_end,
       "stage_opt": stage_opt, "stage_opt_start_steps": tr.stage_opt_start_steps, "design_lr": tr.learning_rate,
       "design_cfg": {"hidden_dims": list(design_hidden), "activation": "elu", "init_std": 1.0},

@@ -333,13 +333,15 @@ def test_resume_continues_the_run(tmp_path):
   assert "(256,)" in res.stderr and "(1024,)" in res.stderr and "Traceback" not in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
   two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
-  res = subprocess.run(two + ["--resume", "--action-std", "0.3"], capture_output=True, text=True, env=env, timeout=900)
+  res = subprocess.run(two + ["--resume", "--action-std", "0.3", "--lr-schedule", "fixed", "--learning-rate", "1e-4"],
+                       capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   assert "resuming from" in res.stdout and (out / "model_1.pt").exists()
   before = re.search(r"action std reset from ([0-9.]+) \(mean\) to 0.3", res.stdout)
   assert before and abs(float(before.group(1)) - 1.0) < 0.1  # one iteration from the default 1.0
   ckpt = torch.load(out / "model_1.pt", map_location="cpu", weights_only=False)
   assert ckpt["iter"] == 1
+  assert [g["lr"] for g in ckpt["optimizer_state_dict"]["param_groups"]] == [1e-4]  # fixed, over the resumed optimizer's
   assert float(ckpt["actor_state_dict"]["distribution.std_param"].mean()) < 0.65  # reset to 0.3, then 20 updates
   both = json.loads((out / "run.json").read_text())
   assert both["iterations"] == 2 and both["env_steps"] == 1 * 4 * 4 + 1 * 4 * 2 and both["num_envs"] == 2
@@ -461,6 +463,11 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
   (["--max-iterations", "-3"], "positive integer"),
   (["--init-steps", "5"], "--init-steps 5 needs --init-controller"),
   (["--init-dagger", "2"], "--init-dagger 2 needs --init-controller"),
+  (["--init-noise", "0.1"], "--init-noise 0.1 needs --init-controller"),
+  (["--learning-rate", "0"], "positive"),
+  (["--lr-schedule", "cosine"], "invalid choice"),
+  (["--init-controller", "examples/fly_walk_scripted.py:flight_policy", "--configuration", "expert",
+    "--init-noise", "-0.1"], ">= 0"),
   (["--init-controller", "examples/fly_walk_scripted.py:flight_policy", "--configuration", "expert",
     "--init-dagger", "-1"], "--init-dagger must be >= 0, got -1"),
   (["--init-controller", "examples/fly_walk_scripted.py:trot_feedback"], "needs --configuration expert"),
@@ -558,3 +565,24 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
       assert not dones.any()
   assert (env.sim.qpos[:, 2] > 12.0).all(), env.sim.qpos[:, 2]
   assert ((env.sim.qpos[:, 0] - x0) > 5.0).all(), env.sim.qpos[:, 0] - x0
+  # PPO after it. rsl-rl's adaptive schedule grows Adam's step 1.5x per minibatch while the KL is
+  # small (up to 1e-2): one iteration moves the clone's rotor commands several times more than a
+  # fixed 1e-5 step does (train/primitive.py --lr-schedule fixed --learning-rate 1e-5), which leaves
+  # them within 0.05 on the same states (the drone in flight above; 0.007-0.03 against 0.09-0.13 in two runs.
+  # From under the tunnel's roof, 16 worlds: 0.7 against 0.07, RESULTS.md session 17)
+  hub = [env.sim.lockable.index(f"{h}_hub") for h in ("h0", "h1", "h2", "h3")]
+  probe = env.get_observations().clone()
+  with torch.no_grad():
+    a0 = actor(probe)[:, hub]
+  saved = runner.alg.save()
+  moved = {}
+  for schedule, lr in (("fixed", 1e-5), ("adaptive", 3e-4)):
+    runner.alg.load(saved, None, True)
+    runner.alg.schedule, runner.alg.learning_rate = schedule, lr
+    for group in runner.alg.optimizer.param_groups:
+      group["lr"] = lr
+    runner.learn(1)
+    with torch.no_grad():
+      moved[schedule] = (runner.alg.actor.eval()(probe)[:, hub] - a0).abs().max().item()
+  print("rotor commands moved by one PPO iteration:", moved)
+  assert moved["fixed"] < 0.05 and moved["adaptive"] > 3 * moved["fixed"], moved

@@ -43,6 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
                       "with --resume, the resumed policy's std is reset to it")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None,
                  help="PPO's entropy coefficient (default: the task's, Tab. 6)")
+  p.add_argument("--learning-rate", type=positive_float, default=None,
+                 help="PPO's learning rate (default: the task's, 3e-4); design tails keep the task's")
+  p.add_argument("--lr-schedule", choices=("adaptive", "fixed"), default="adaptive",
+                 help="rsl-rl's adaptive schedule grows the step 1.5x per minibatch while the KL is small (up to "
+                      "1e-2); fixed keeps --learning-rate (e.g. to fine-tune a warm-started clone gently)")
   p.add_argument("--init-controller", default=None, metavar="PATH.py:NAME",
                  help="with --configuration expert: start the control tail from behaviour cloning of a scripted "
                       "state-feedback controller NAME(env, step) -> actions (e.g. "
@@ -52,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="with --init-controller: control steps per world and round (default 200)")
   p.add_argument("--init-dagger", type=int, default=None, metavar="ROUNDS",
                  help="with --init-controller: DAgger rounds after the controller's own (default 1; 0: plain cloning)")
+  p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
+                 help="with --init-controller: std of the Gaussian noise (action units) added to the actions every "
+                      "round executes (default 0.2; DART-style, so the labels cover the states next to the path)")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
 
@@ -59,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
 def check_init_flags(p: argparse.ArgumentParser, args) -> None:
   """--init-controller starts a new expert-configuration primitive: not with --resume or a learned design."""
   if args.init_controller is None:
-    for flag, v in (("--init-steps", args.init_steps), ("--init-dagger", args.init_dagger)):
+    for flag, v in (("--init-steps", args.init_steps), ("--init-dagger", args.init_dagger),
+                    ("--init-noise", args.init_noise)):
       if v is not None:
         p.error(f"{flag} {v} needs --init-controller")
     return
@@ -98,7 +107,8 @@ def train_one(args, task, subtask: int, run_dir: str):
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             action_std=getattr(args, "action_std", None), entropy_coef=getattr(args, "entropy_coef", None),
-                            **hidden)
+                            learning_rate=getattr(args, "learning_rate", None),
+                            lr_schedule=getattr(args, "lr_schedule", None) or "adaptive", **hidden)
   if getattr(args, "stage_opt_start_steps", None):
     cfg["algorithm"]["stage_opt_start_steps"] = args.stage_opt_start_steps
   out = os.path.join(run_dir, f"subtask_{subtask}")
@@ -120,13 +130,18 @@ def train_one(args, task, subtask: int, run_dir: str):
 
       print(f"action std reset from {set_action_std(runner.alg.get_policy(), args.action_std):.3f} (mean) to "
             f"{args.action_std}")
+  if getattr(args, "learning_rate", None) is not None:  # also over a resumed optimizer's step
+    runner.alg.learning_rate = args.learning_rate
+    for group in runner.alg.optimizer.param_groups:
+      group["lr"] = args.learning_rate
   if getattr(args, "init_controller", None):
     from l2r_warp.evaluation import write_json
     from l2r_warp.primitive import imitate_controller, load_controller
 
     t_fit = time.time()
     fit = imitate_controller(runner.alg, env, load_controller(args.init_controller), args.init_steps or 200,
-                             dagger=1 if args.init_dagger is None else args.init_dagger, seed=args.seed)
+                             dagger=1 if args.init_dagger is None else args.init_dagger, seed=args.seed,
+                             **({} if args.init_noise is None else {"noise": args.init_noise}))
     fit.update(controller=args.init_controller, seconds=round(time.time() - t_fit, 1))
     print(f"[primitive] warm start from {args.init_controller}: {fit['samples']} samples in {fit['seconds']} s, "
           f"action RMSE {fit['action_rmse']:.3f} (actions' RMS {fit['action_rms']:.3f}), critic RMSE "

@@ -61,12 +61,15 @@ def trot(env: ReconfigEnv, t: float, amplitude: float = 0.5, lift: float = 0.6, 
 
 def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: float = 15.0,
            hover: float = 0.45, kz: float = 0.05, kvz: float = 0.1, ka: float = 1.0, kw: float = 0.3,
-           headroom: float = 1.0, reach: float = 3.0, roof_kvz: float = 0.4) -> torch.Tensor:
+           headroom: float = 1.0, reach: float = 3.0, roof_kvz: float = 0.4, kyaw: float = 0.3,
+           kyaw_rate: float = 0.3) -> torch.Tensor:
   """Rotor commands of the PD hover controller: altitude target `clearance` above the highest
   ground within `look` m ahead, but `headroom` below the lowest ceiling within `reach` m (the
   blade tips reach 2 m fore and aft: a take-off at a tunnel's exit skims out under its roof, with
   the climb rate damped by `roof_kvz` instead of `kvz` there), pitch target `pitch` (rad, > 0
-  tilts the thrust forward), roll 0."""
+  tilts the thrust forward), roll 0, heading 0 (+x): the same command added to every rotor
+  speeds up one spin direction and slows the other, which turns the frame (+0.1 for 2 s in a hover:
+  -1.4 rad/s), so the heading error and yaw rate feed back through it with `kyaw`, `kyaw_rate`."""
   names = env.sim.lockable
   dev = env.sim.torch_device
   hubs = [names.index(f"{h}_hub") for h in HUBS]
@@ -87,8 +90,10 @@ def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: f
   tau_y = ka * (pitch - theta) - kw * v[:, 4]
   tau_x = -ka * phi - kw * v[:, 3]
   u = (collective[:, None] + tau_y[:, None] * rear + tau_x[:, None] * left).clamp(0.0, 1.0)
+  yaw = torch.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy ** 2 + qz ** 2))
+  turn = kyaw * yaw + kyaw_rate * v[:, 5]  # > 0 turns the frame towards -yaw
   act = torch.zeros(env.num_envs, env.num_actions, device=dev)
-  act[:, hubs] = u * spin
+  act[:, hubs] = (u * spin + turn[:, None]).clamp(-1.0, 1.0)
   return act
 
 

@@ -477,3 +477,18 @@ def test_the_fly_walk_robot_walks_and_hovers_under_scripted_control():
   tilt = math.acos(min(1.0, 1 - 2 * (q[4] ** 2 + q[5] ** 2).item()))
   assert tilt < 0.05 and abs(v[2].item()) < 0.5 and 3.0 < q[2].item() < 7.0, (tilt, v[2].item(), q[2].item())
   assert abs(q[0].item() - x0) < 0.5
+  # the heading hold: a 1-s kick (every rotor command -0.1, which turns the frame) leaves the
+  # flight's heading within 0.05 rad of +x 3 s later (0.02 when written); without the hold
+  # (kyaw = kyaw_rate = 0) nothing turns it back and it is past 0.5 rad (1.1)
+  env = make_env("fly-walk-mount", 2, device="cpu", subtask=1)
+  env.set_expert_configuration(1)
+  hubs = [env.sim.lockable.index(f"{h}_hub") for h in scripted.HUBS]
+  for k in range(100):
+    act = torch.cat([scripted.flight(env, look=0.0)[:1], scripted.flight(env, look=0.0, kyaw=0.0, kyaw_rate=0.0)[1:]])
+    if 25 <= k < 50:
+      act[:, hubs] -= 0.1
+    _, _, dones, _ = env.step(act)
+    assert not dones.any()
+  w, qx, qy, qz = env.sim.qpos[:, 3:7].unbind(1)
+  yaw = torch.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy ** 2 + qz ** 2))
+  assert abs(yaw[0].item()) < 0.05 and abs(yaw[1].item()) > 0.5, yaw

@@ -520,6 +520,7 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
   from tasks import get_task
 
+  torch.manual_seed(0)  # the clone's samples and PPO's noise do not depend on the tests run before
   task = get_task("fly-walk-mount")
   n = 8
   # the drone's episodes start spread over x 50-54 (SubTask.start_spread), its sub-task starts at 54
@@ -569,7 +570,8 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   # small (up to 1e-2): one iteration moves the clone's rotor commands several times more than a
   # fixed 1e-5 step does (train/primitive.py --lr-schedule fixed --learning-rate 1e-5), which leaves
   # them within 0.05 on the same states (the drone in flight above; 0.007-0.03 against 0.09-0.13 in two runs.
-  # From under the tunnel's roof, 16 worlds: 0.7 against 0.07, RESULTS.md session 17)
+  # From under the tunnel's roof, 16 worlds: 0.7 against 0.07, RESULTS.md session 17). Both
+  # iterations collect the same rollout (the same starts and noise): only the schedule differs.
   hub = [env.sim.lockable.index(f"{h}_hub") for h in ("h0", "h1", "h2", "h3")]
   probe = env.get_observations().clone()
   with torch.no_grad():
@@ -581,6 +583,9 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
     runner.alg.schedule, runner.alg.learning_rate = schedule, lr
     for group in runner.alg.optimizer.param_groups:
       group["lr"] = lr
+    torch.manual_seed(1)
+    env.gen.manual_seed(1)
+    env.reset()
     runner.learn(1)
     with torch.no_grad():
       moved[schedule] = (runner.alg.actor.eval()(probe)[:, hub] - a0).abs().max().item()

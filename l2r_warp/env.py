@@ -117,6 +117,8 @@ class ReconfigEnv(VecEnv):
     )
     self._subtask_spread = torch.tensor([float(st.start_spread) for st in task.subtasks], device=dev)
     self._spread = any(st.start_spread > 0 for st in task.subtasks)  # else no draw: other tasks' starts as before
+    self._subtask_yaw = torch.tensor([float(st.start_yaw) for st in task.subtasks], device=dev)
+    self._yaw_spread = any(st.start_yaw > 0 for st in task.subtasks)
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
@@ -252,6 +254,8 @@ class ReconfigEnv(VecEnv):
     yaw = (torch.rand(n, generator=gen, device=dev) * 2 - 1) * t.start_yaw
     if self._spread and self.subtask is not None:  # a primitive's episodes; the map's start is fixed
       x = x - torch.rand(n, generator=gen, device=dev) * self._subtask_spread[sub]
+    if self._yaw_spread and self.subtask is not None:
+      yaw = yaw + (torch.rand(n, generator=gen, device=dev) * 2 - 1) * self._subtask_yaw[sub]
     z = self.ground(x) + t.robot.start_height
     qpos = self._qpos0.expand(n, -1).clone()
     qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z

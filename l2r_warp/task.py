@@ -151,7 +151,10 @@ class SubTask:
   primitive's training eases the terrain (None: always the task's map). `start_spread`: its
   episodes start at x - U(0, start_spread) instead, spread back over where the robot arrives from
   the sub-terrain before (a hierarchy hands over there, in whatever pose the previous primitive
-  stopped in); the heuristic scheduler still switches at x."""
+  stopped in); the heuristic scheduler still switches at x. `start_yaw`: its episodes' headings
+  are drawn from U(-start_yaw, start_yaw) rad on top of the task's, for the same reason (a
+  previous primitive hands over a little turned). Both apply to a primitive's episodes only; a
+  hierarchy's episodes start at the map's start as before."""
 
   name: str
   expert: Configuration
@@ -160,6 +163,7 @@ class SubTask:
   x: float | None = None
   curriculum: TerrainCurriculum | None = None
   start_spread: float = 0.0
+  start_yaw: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +192,8 @@ class TaskSpec:
     for st in self.subtasks:
       if not st.start_spread >= 0.0:
         raise ValueError(f"task {self.id}: sub-task {st.name} start_spread must be >= 0 m, got {st.start_spread}")
+      if not 0.0 <= st.start_yaw <= math.pi:
+        raise ValueError(f"task {self.id}: sub-task {st.name} start_yaw must be in [0, pi] rad, got {st.start_yaw}")
       bad = sorted(set(st.expert.locks) - names)
       if bad:
         raise ValueError(f"task {self.id}: expert configuration {st.expert.name} locks unknown joints {bad}")

@@ -88,7 +88,9 @@ MOUNT_CURRICULUM = TerrainCurriculum(promote=30.0, demote=8.0, start=0.3, step=0
 # the drone's episodes start anywhere in x 50-54 (start_spread 4 m back from its sub-task's start
 # at x 54): a hierarchy hands over from the walker where it stops, at the tunnel's exit (x ~50.4,
 # RESULTS.md session 15), with the rear rotors still under the roof; a drone that only ever took
-# off at x 54 climbed straight into it there.
+# off at x 54 climbed straight into it there. Its headings start within +-0.5 rad (start_yaw): a
+# clone of the scripted flight that only saw heading 0 turned round after the walker's hand-over
+# (RESULTS.md session 17); the flight's heading hold brings +-0.5 back within 0.02 in 3 s.
 
 MOUNT = TaskSpec(
   id="fly-walk-mount",
@@ -96,7 +98,8 @@ MOUNT = TaskSpec(
   map=Map([Tunnel(50.0, 1.4), Plane(15.0), Mountain(60.0, 15.0), Plane(20.0), Tunnel(100.0, 1.4)],
           x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
   subtasks=[SubTask("tunnel", WALKER, segment=0),
-            SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM, start_spread=4.0),
+            SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM, start_spread=4.0,
+                    start_yaw=0.5),
             SubTask("tunnel-2", WALKER, segment=4)],
   horizon=HORIZON,
   sim=SIM,

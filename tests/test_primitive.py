@@ -524,10 +524,19 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   task = get_task("fly-walk-mount")
   n = 8
   # the drone's episodes start spread over x 50-54 (SubTask.start_spread), its sub-task starts at 54
-  spread = make_env(task.id, n, device="cpu", subtask=1).sim.qpos[:, 0]
+  # and headings within +-0.5 rad (SubTask.start_yaw); a hierarchy's episodes start at the map's start, heading 0
+  def start_yaw(q):
+    return torch.atan2(2 * (q[:, 3] * q[:, 6] + q[:, 4] * q[:, 5]), 1 - 2 * (q[:, 5] ** 2 + q[:, 6] ** 2))
+  qpos = make_env(task.id, n, device="cpu", subtask=1).sim.qpos
+  spread, yaw = qpos[:, 0], start_yaw(qpos)
   assert ((spread >= 50.0) & (spread <= 54.0)).all() and spread.max() - spread.min() > 1.0, spread
+  assert (yaw.abs() <= 0.5 + 1e-6).all() and yaw.max() - yaw.min() > 0.25, yaw
+  qpos = make_env(task.id, 2, device="cpu").sim.qpos
+  assert torch.allclose(start_yaw(qpos), torch.zeros(2), atol=1e-6) and torch.allclose(qpos[:, 0], torch.zeros(2)), qpos[:, :7]
   with pytest.raises(ValueError, match="start_spread must be >= 0 m, got -1.0"):
     dataclasses.replace(task, subtasks=[dataclasses.replace(task.subtasks[1], start_spread=-1.0)])
+  with pytest.raises(ValueError, match=r"start_yaw must be in \[0, pi\] rad, got 4.0"):
+    dataclasses.replace(task, subtasks=[dataclasses.replace(task.subtasks[1], start_yaw=4.0)])
   # the clone from x 54 (the flight from under the tunnel's roof is slower to climb: RESULTS.md)
   task = dataclasses.replace(task, subtasks=[*task.subtasks[:1], dataclasses.replace(task.subtasks[1], start_spread=0.0),
                                              *task.subtasks[2:]])

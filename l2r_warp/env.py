@@ -119,6 +119,11 @@ class ReconfigEnv(VecEnv):
     self._spread = any(st.start_spread > 0 for st in task.subtasks)  # else no draw: other tasks' starts as before
     self._subtask_yaw = torch.tensor([float(st.start_yaw) for st in task.subtasks], device=dev)
     self._yaw_spread = any(st.start_yaw > 0 for st in task.subtasks)
+    # per sub-task, each lockable joint's start-angle spread (rad; 0: its qpos0)
+    spread = [[float(st.start_joint_spread.get(j, 0.0)) for j in sim.lockable] for st in task.subtasks]
+    self._joint_spread = torch.tensor(spread, device=dev).view(len(task.subtasks), -1)
+    self._joint_spread_on = bool((self._joint_spread > 0).any())
+    self._lock_qadr = torch.as_tensor(sim.lock_qadr, device=dev, dtype=torch.long)
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
@@ -261,6 +266,9 @@ class ReconfigEnv(VecEnv):
     qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z
     qpos[:, 3], qpos[:, 6] = torch.cos(yaw / 2), torch.sin(yaw / 2)
     qpos[:, 4:6] = 0.0
+    if self._joint_spread_on and self.subtask is not None:
+      s = self._joint_spread[sub]
+      qpos[:, self._lock_qadr] += (torch.rand(s.shape, generator=gen, device=dev) * 2 - 1) * s
     qvel = torch.zeros(n, self.sim.mjm.nv, device=dev)
     return sub, qpos, qvel
 

@@ -153,8 +153,11 @@ class SubTask:
   the sub-terrain before (a hierarchy hands over there, in whatever pose the previous primitive
   stopped in); the heuristic scheduler still switches at x. `start_yaw`: its episodes' headings
   are drawn from U(-start_yaw, start_yaw) rad on top of the task's, for the same reason (a
-  previous primitive hands over a little turned). Both apply to a primitive's episodes only; a
-  hierarchy's episodes start at the map's start as before."""
+  previous primitive hands over a little turned). `start_joint_spread`: joint name -> s (rad);
+  those joints' angles start at U(-s, s) (a rotor's phase, say, which the previous configuration
+  leaves wherever it was, and which a clone would otherwise read as the time since take-off).
+  All three apply to a primitive's episodes only; a hierarchy's episodes start at the map's start
+  as before."""
 
   name: str
   expert: Configuration
@@ -164,6 +167,7 @@ class SubTask:
   curriculum: TerrainCurriculum | None = None
   start_spread: float = 0.0
   start_yaw: float = 0.0
+  start_joint_spread: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,6 +198,13 @@ class TaskSpec:
         raise ValueError(f"task {self.id}: sub-task {st.name} start_spread must be >= 0 m, got {st.start_spread}")
       if not 0.0 <= st.start_yaw <= math.pi:
         raise ValueError(f"task {self.id}: sub-task {st.name} start_yaw must be in [0, pi] rad, got {st.start_yaw}")
+      bad = sorted(set(st.start_joint_spread) - names)
+      if bad:
+        raise ValueError(f"task {self.id}: sub-task {st.name} start_joint_spread names unknown joints {bad}; "
+                         f"lockable joints are {sorted(names)}")
+      for j, v in st.start_joint_spread.items():
+        if not v >= 0.0:
+          raise ValueError(f"task {self.id}: sub-task {st.name} start_joint_spread[{j!r}] must be >= 0 rad, got {v}")
       bad = sorted(set(st.expert.locks) - names)
       if bad:
         raise ValueError(f"task {self.id}: expert configuration {st.expert.name} locks unknown joints {bad}")

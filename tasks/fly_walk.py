@@ -15,6 +15,8 @@ opposite (counter-rotating pairs): `SPIN[hub]` is the sign of the rotor command 
 J = 28 hinges, 28 motors (gear 300). Density 600; thrust only from the fluid kernel on the blades.
 """
 
+import math
+
 from l2r_warp.media import GeomFluid
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
 from l2r_warp.task import (Configuration, RewardParams, SimParams, SubTask, TaskSpec, TerminationParams,
@@ -90,7 +92,10 @@ MOUNT_CURRICULUM = TerrainCurriculum(promote=30.0, demote=8.0, start=0.3, step=0
 # RESULTS.md session 15), with the rear rotors still under the roof; a drone that only ever took
 # off at x 54 climbed straight into it there. Its headings start within +-0.5 rad (start_yaw): a
 # clone of the scripted flight that only saw heading 0 turned round after the walker's hand-over
-# (RESULTS.md session 17); the flight's heading hold brings +-0.5 back within 0.02 in 3 s.
+# (RESULTS.md session 17); the flight's heading hold brings +-0.5 back within 0.02 in 3 s. Its
+# rotors' phases start anywhere in +-2 pi (start_joint_spread): the walker hands its hubs over at
+# angles like 5.0 and -2.0 rad, and a clone that only took off from phase 0 read the phase as the
+# time since take-off (its rotor commands 0.24 off the controller's instead of 0.04, session 18).
 
 MOUNT = TaskSpec(
   id="fly-walk-mount",
@@ -99,7 +104,7 @@ MOUNT = TaskSpec(
           x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
   subtasks=[SubTask("tunnel", WALKER, segment=0),
             SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM, start_spread=4.0,
-                    start_yaw=0.5),
+                    start_yaw=0.5, start_joint_spread={f"{h}_hub": 2 * math.pi for h in HUBS}),
             SubTask("tunnel-2", WALKER, segment=4)],
   horizon=HORIZON,
   sim=SIM,

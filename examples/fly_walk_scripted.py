@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from l2r_warp.env import ReconfigEnv, make_env
+from l2r_warp.env import ReconfigEnv, make_env, quat_yaw
 from tasks.fly_walk import HUBS, SPIN
 
 TASK = "fly-walk-mount"
@@ -90,8 +90,7 @@ def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: f
   tau_y = ka * (pitch - theta) - kw * v[:, 4]
   tau_x = -ka * phi - kw * v[:, 3]
   u = (collective[:, None] + tau_y[:, None] * rear + tau_x[:, None] * left).clamp(0.0, 1.0)
-  yaw = torch.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy ** 2 + qz ** 2))
-  turn = kyaw * yaw + kyaw_rate * v[:, 5]  # > 0 turns the frame towards -yaw
+  turn = kyaw * quat_yaw(q[:, 3:7]) + kyaw_rate * v[:, 5]  # > 0 turns the frame towards -yaw
   act = torch.zeros(env.num_envs, env.num_actions, device=dev)
   act[:, hubs] = (u * spin + turn[:, None]).clamp(-1.0, 1.0)
   return act

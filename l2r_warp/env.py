@@ -36,6 +36,12 @@ def _quat_rotate_inv(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
   return v - w * t + torch.cross(xyz, t, dim=-1)
 
 
+def quat_yaw(q: torch.Tensor) -> torch.Tensor:
+  """The heading (rad, about +z, 0 along +x) of quaternions q (w, x, y, z), one per row."""
+  w, x, y, z = q.unbind(-1)
+  return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y ** 2 + z ** 2))
+
+
 def build_spec(task: TaskSpec) -> tuple[mujoco.MjSpec, dict, Media | None]:
   spec = mujoco.MjSpec()
   spec.modelname = task.id
@@ -375,9 +381,7 @@ class ReconfigEnv(VecEnv):
       fwd = torch.where(~covered & (descend | climb), torch.zeros_like(forward), forward)
       rew = fwd + up
     if r.heading:
-      quat = qpos[:, 3:7]
-      yaw = torch.atan2(2 * (quat[:, 0] * quat[:, 3] + quat[:, 1] * quat[:, 2]), 1 - 2 * (quat[:, 2] ** 2 + quat[:, 3] ** 2))
-      rew = rew - r.heading * (yaw - self._target_yaw).abs()
+      rew = rew - r.heading * (quat_yaw(qpos[:, 3:7]) - self._target_yaw).abs()
     if r.energy:
       power = (sim.ctrl * self._act_gear * qvel[:, self._act_dof]).abs().sum(dim=1)
       rew = rew - r.energy * power

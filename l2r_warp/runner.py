@@ -19,6 +19,14 @@ from l2r_warp.evaluation import write_json
 from l2r_warp.task import TaskSpec
 
 
+def set_learning_rate(alg, learning_rate: float) -> None:
+  """Sets PPO's step on the algorithm and on every param group of its optimizer (rsl-rl's
+  `load` restores a saved optimizer with its own rate, which the config's does not override)."""
+  alg.learning_rate = learning_rate
+  for group in alg.optimizer.param_groups:
+    group["lr"] = learning_rate
+
+
 def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool = True, control_hidden=(1024, 1024, 1024),
                         design_hidden=(512, 512, 512), num_steps_per_env: int = 24, save_interval: int = 50,
                         logger: str = "tensorboard", action_std: float | None = None,

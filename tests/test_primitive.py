@@ -517,9 +517,9 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   rotors at any phase in +-2 pi; a hierarchy's start is unchanged."""
   import dataclasses
 
-  from l2r_warp.env import ReconfigEnv, make_env
+  from l2r_warp.env import ReconfigEnv, make_env, quat_yaw
   from l2r_warp.primitive import imitate_controller, load_controller
-  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg, set_learning_rate
   from tasks import get_task
 
   torch.manual_seed(0)  # the clone's samples and PPO's noise do not depend on the tests run before
@@ -527,19 +527,17 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   n = 8
   # the drone's episodes start spread over x 50-54 (SubTask.start_spread), its sub-task starts at 54
   # and headings within +-0.5 rad (SubTask.start_yaw); a hierarchy's episodes start at the map's start, heading 0
-  def start_yaw(q):
-    return torch.atan2(2 * (q[:, 3] * q[:, 6] + q[:, 4] * q[:, 5]), 1 - 2 * (q[:, 5] ** 2 + q[:, 6] ** 2))
   # and rotor phases within +-2 pi (SubTask.start_joint_spread), every other joint at its rest angle
   drone = make_env(task.id, n, device="cpu", subtask=1)
   qpos, qadr = drone.sim.qpos, torch.as_tensor(drone.sim.lock_qadr, dtype=torch.long)
-  spread, yaw = qpos[:, 0], start_yaw(qpos)
+  spread, yaw = qpos[:, 0], quat_yaw(qpos[:, 3:7])
   assert ((spread >= 50.0) & (spread <= 54.0)).all() and spread.max() - spread.min() > 1.0, spread
   assert (yaw.abs() <= 0.5 + 1e-6).all() and yaw.max() - yaw.min() > 0.25, yaw
   is_hub = torch.tensor([j.endswith("_hub") for j in drone.sim.lockable])
   hubs, rest = qpos[:, qadr[is_hub]], qpos[:, qadr[~is_hub]]
   assert (hubs.abs() <= 2 * math.pi + 1e-5).all() and hubs.std() > 2.0 and torch.equal(rest, torch.zeros_like(rest)), hubs
   qpos = make_env(task.id, 2, device="cpu").sim.qpos
-  assert torch.allclose(start_yaw(qpos), torch.zeros(2), atol=1e-6) and torch.allclose(qpos[:, 0], torch.zeros(2)), qpos[:, :7]
+  assert torch.allclose(quat_yaw(qpos[:, 3:7]), torch.zeros(2), atol=1e-6) and torch.allclose(qpos[:, 0], torch.zeros(2)), qpos[:, :7]
   assert torch.equal(qpos[:, qadr], torch.zeros(2, len(qadr))), qpos[:, qadr]
   with pytest.raises(ValueError, match="start_spread must be >= 0 m, got -1.0"):
     dataclasses.replace(task, subtasks=[dataclasses.replace(task.subtasks[1], start_spread=-1.0)])
@@ -603,9 +601,8 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   moved = {}
   for schedule, lr in (("fixed", 1e-5), ("adaptive", 3e-4)):
     runner.alg.load(saved, None, True)
-    runner.alg.schedule, runner.alg.learning_rate = schedule, lr
-    for group in runner.alg.optimizer.param_groups:
-      group["lr"] = lr
+    runner.alg.schedule = schedule
+    set_learning_rate(runner.alg, lr)
     torch.manual_seed(1)
     env.gen.manual_seed(1)
     env.reset()

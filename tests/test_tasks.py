@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from l2r_warp import make_env
+from l2r_warp.env import quat_yaw
 from tasks import get_task, list_tasks
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -489,6 +490,5 @@ def test_the_fly_walk_robot_walks_and_hovers_under_scripted_control():
       act[:, hubs] -= 0.1
     _, _, dones, _ = env.step(act)
     assert not dones.any()
-  w, qx, qy, qz = env.sim.qpos[:, 3:7].unbind(1)
-  yaw = torch.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy ** 2 + qz ** 2))
+  yaw = quat_yaw(env.sim.qpos[:, 3:7])
   assert abs(yaw[0].item()) < 0.05 and abs(yaw[1].item()) > 0.5, yaw

@@ -97,7 +97,7 @@ def train_one(args, task, subtask: int, run_dir: str):
   from l2r_warp.env import make_env
   from l2r_warp.export import export_primitive
   from l2r_warp.primitive import design_summary
-  from l2r_warp.runner import PrimitiveRunner, check_ranks_agree, primitive_train_cfg, rank_layout
+  from l2r_warp.runner import PrimitiveRunner, check_ranks_agree, primitive_train_cfg, rank_layout, set_learning_rate
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed + subtask)
@@ -131,9 +131,7 @@ def train_one(args, task, subtask: int, run_dir: str):
       print(f"action std reset from {set_action_std(runner.alg.get_policy(), args.action_std):.3f} (mean) to "
             f"{args.action_std}")
   if getattr(args, "learning_rate", None) is not None:  # also over a resumed optimizer's step
-    runner.alg.learning_rate = args.learning_rate
-    for group in runner.alg.optimizer.param_groups:
-      group["lr"] = args.learning_rate
+    set_learning_rate(runner.alg, args.learning_rate)
   if getattr(args, "init_controller", None):
     from l2r_warp.evaluation import write_json
     from l2r_warp.primitive import imitate_controller, load_controller

@@ -133,6 +133,18 @@ class ReconfigEnv(VecEnv):
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
+    # the hinges' angle features, in qpos order: q of a hinge with limits; (sin q, cos q) of one
+    # without (task.obs.joint_angles "sincos"), or q as is ("raw")
+    self.obs_joint_angles = o.joint_angles
+    unlimited = [q - 7 for q in range(7, sim.mjm.nq) if not _qpos_limited(sim.mjm, q)]
+    self._unlimited_q = torch.tensor(unlimited, device=dev, dtype=torch.long)
+    self._sincos = o.joint_angles == "sincos" and bool(unlimited)
+    if self._sincos:  # gather index into cat([q, sin q_unlimited, cos q_unlimited])
+      nh, nu = sim.mjm.nq - 7, len(unlimited)
+      order = []
+      for i in range(nh):
+        order += [nh + unlimited.index(i), nh + nu + unlimited.index(i)] if i in unlimited else [i]
+      self._angle_order = torch.tensor(order, device=dev, dtype=torch.long)
     self._hinge_v = torch.arange(6, sim.mjm.nv, device=dev)
     self._qpos0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32)
     self._act_dof = torch.as_tensor(sim.act_dadr, device=dev, dtype=torch.long)
@@ -344,9 +356,16 @@ class ReconfigEnv(VecEnv):
     ).clamp(-o.clip, o.clip)
     lin = _quat_rotate_inv(quat, qvel[:, :3])
     height = pos[:, 2] - self.ground(pos[:, 0])
-    state = torch.cat([height[:, None], quat, lin, qvel[:, 3:6], qpos[:, self._hinge_q], qvel[:, self._hinge_v]], dim=1)
+    state = torch.cat([height[:, None], quat, lin, qvel[:, 3:6], self._angle_features(qpos), qvel[:, self._hinge_v]], dim=1)
     design = torch.cat([sim.lock_mask, sim.lock_angle], dim=1)
     return TensorDict({"task": terrain, "design": design, "state": state}, batch_size=[self.num_envs], device=sim.torch_device)
+
+  def _angle_features(self, qpos: torch.Tensor) -> torch.Tensor:
+    q = qpos[:, self._hinge_q]
+    if not self._sincos:
+      return q
+    u = q[:, self._unlimited_q]
+    return torch.cat([q, torch.sin(u), torch.cos(u)], dim=1)[:, self._angle_order]
 
   # ------------------------------------------------------------------ step
   def step(self, actions: torch.Tensor):
@@ -431,6 +450,21 @@ class ReconfigEnv(VecEnv):
     self._last_z.copy_(z)
     self._reset_mask(dones, forward=False)
     return self.get_observations(), rew, dones.long(), extras
+
+
+def _qpos_limited(mjm, q: int) -> bool:
+  """Whether the hinge at qpos address `q` has limits."""
+  j = int(np.flatnonzero(np.asarray(mjm.jnt_qposadr) == q)[0])
+  if int(mjm.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_HINGE):
+    raise ValueError(f"joint {mjm.joint(j).name}: the state observation takes every joint after the free base "
+                     f"to be a hinge, got type {int(mjm.jnt_type[j])}")
+  return bool(mjm.jnt_limited[j])
+
+
+def checkpoint_joint_angles(infos: dict | None) -> str:
+  """How the checkpoint's policy observed the hinges without limits: "raw" for checkpoints
+  written before `ObsParams.joint_angles` existed."""
+  return (infos or {}).get("obs_joint_angles", "raw")
 
 
 def make_env(task: str | TaskSpec, num_envs: int, device: str | None = None, seed: int = 0,

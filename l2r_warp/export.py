@@ -115,7 +115,9 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
                f"+-{env.task.obs.clip}"},
       "design": {"size": int(obs["design"].shape[-1]), "layout": "lock mask [J] then lock angles [J]"},
       "state": {"size": int(obs["state"].shape[-1]), "layout": "height above ground, base quat (w,x,y,z), base-frame "
-                "linear velocity, angular velocity, hinge qpos, hinge qvel"},
+                "linear velocity, angular velocity, hinge angles (qpos order: q of a hinge with limits; of one "
+                "without, (sin q, cos q) if joint_angles is sincos, else q), hinge qvel",
+                "joint_angles": env.obs_joint_angles},
       "control_input_order": list(actor.obs_groups),
     },
     "deterministic_configuration": {"mask": mask[0].bool().tolist(), "angles": angles[0].tolist(),
@@ -157,6 +159,7 @@ def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
                               "(o_s), one-hot current configuration (K), transition active]"},
     "control_inputs": {"state": int(obs["state"].shape[-1]), "task": int(obs["task"].shape[-1]),
                        "design": int(obs["design"].shape[-1])},
+    "joint_angles": e.obs_joint_angles,  # the state's hinges without limits: "sincos" or "raw" (primitive.json)
     "x_map_start": e.x_map_start,
     "L_map": e.L_map,
     "control_dt": e.dt,

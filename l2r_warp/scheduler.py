@@ -26,9 +26,10 @@ from rsl_rl.env import VecEnv
 from rsl_rl.modules.distribution import Distribution
 from tensordict import TensorDict
 
-from l2r_warp.env import ReconfigEnv
+from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles
 from l2r_warp.primitive import ControlActor, DesignTails, joint_ranges
 from l2r_warp.runner import latest_checkpoint
+from l2r_warp.task import with_joint_angles
 
 
 # ---------------------------------------------------------------------------------- distribution
@@ -149,6 +150,10 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   cfg = (ckpt.get("infos") or {}).get("train_cfg")
   if cfg is None:
     raise ValueError(f"{path} has no train_cfg: not a checkpoint written by PrimitiveRunner")
+  mode = checkpoint_joint_angles(ckpt.get("infos"))
+  if mode != env.obs_joint_angles:
+    raise ValueError(f"{path} observes the hinges without limits as {mode!r}, the env as {env.obs_joint_angles!r}: "
+                     f"build the env from with_joint_angles(task, {mode!r}) (make_scheduler_env does)")
   obs = env.get_observations()
   sim = env.sim
   a_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
@@ -192,7 +197,7 @@ def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] 
   for k in controllers:
     if not 0 <= k < n_sub:
       raise ValueError(f"controller for subtask {k}: subtask must be in [0, {n_sub})")
-  dirs = sorted(glob.glob(os.path.join(run_dir, "subtask_*")), key=lambda p: int(p.rsplit("_", 1)[1]))
+  dirs = _primitive_dirs(run_dir)
   if not dirs and not controllers:
     raise FileNotFoundError(f"no subtask_<i>/ directories with primitives in {run_dir}")
   prims = {}
@@ -207,6 +212,25 @@ def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] 
   for k, spec in controllers.items():
     prims[k] = ScriptedPrimitive(load_controller(spec), env, k, spec)
   return [prims[k] for k in sorted(prims)]
+
+
+def _primitive_dirs(run_dir: str) -> list[str]:
+  return sorted(glob.glob(os.path.join(run_dir, "subtask_*")), key=lambda p: int(p.rsplit("_", 1)[1]))
+
+
+def primitives_joint_angles(run_dir: str, task) -> str:
+  """The `ObsParams.joint_angles` the run's primitives were trained with (the task's own if the
+  run has none, e.g. scripted controllers only); a run whose primitives disagree is refused."""
+  modes = {}
+  for d in _primitive_dirs(run_dir):
+    path = latest_checkpoint(d)
+    if path is not None:
+      infos = torch.load(path, map_location="cpu", weights_only=False).get("infos")
+      modes[path] = checkpoint_joint_angles(infos)
+  if len(set(modes.values())) > 1:
+    raise ValueError(f"the primitives in {run_dir} observe the hinges without limits differently: {modes}; "
+                     f"retrain those on {task.obs.joint_angles!r} so that one hierarchy can share their observation")
+  return next(iter(modes.values()), task.obs.joint_angles)
 
 
 def primitive_index(primitives, subtask: int) -> int | None:
@@ -480,7 +504,12 @@ def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, se
   `controllers`: scripted controllers in place of sub-tasks' primitives (load_primitives)."""
   from l2r_warp.env import make_env
 
-  env = make_env(task if isinstance(task, str) else task.id, num_envs, device=device, seed=seed, subtask=start_subtask)
+  if isinstance(task, str):
+    from tasks import get_task
+
+    task = get_task(task)
+  task = with_joint_angles(task, primitives_joint_angles(primitives_dir, task))
+  env = make_env(task, num_envs, device=device, seed=seed, subtask=start_subtask)
   prims = load_primitives(primitives_dir, env, controllers)
   initial = 0
   if start_subtask is not None:

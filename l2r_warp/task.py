@@ -104,6 +104,22 @@ class ObsParams:
   count: int = 25
   behind: float = 5.0
   clip: float = 10.0
+  # how the state observes a hinge without limits (a wheel, a rotor): "sincos", as (sin q, cos q),
+  # so a policy reads its angle mod 2 pi and not how long it has been turning; "raw", q as is (the
+  # layout of every checkpoint written before this field; `obs_joint_angles` in a checkpoint's infos)
+  joint_angles: str = "sincos"
+
+  def __post_init__(self):
+    if self.joint_angles not in JOINT_ANGLE_MODES:
+      raise ValueError(f"obs joint_angles must be one of {list(JOINT_ANGLE_MODES)}, got {self.joint_angles!r}")
+
+
+JOINT_ANGLE_MODES = ("raw", "sincos")
+
+
+def with_joint_angles(task: "TaskSpec", mode: str) -> "TaskSpec":
+  """`task` with its state observing the hinges without limits as `mode` ("raw" or "sincos")."""
+  return task if task.obs.joint_angles == mode else dataclasses.replace(task, obs=dataclasses.replace(task.obs, joint_angles=mode))
 
 
 @dataclasses.dataclass(frozen=True)

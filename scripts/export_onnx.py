@@ -36,8 +36,9 @@ def main(argv=None) -> int:
     p.error(f"--run {args.run!r} has no subtask_<i>/ directories")
   import torch
 
-  from l2r_warp.env import make_env
+  from l2r_warp.env import checkpoint_joint_angles, make_env
   from l2r_warp.export import export_hierarchy, export_primitive
+  from l2r_warp.task import with_joint_angles
   from l2r_warp.runner import WEIGHTS_ONLY, PrimitiveRunner, SchedulerRunner, latest_checkpoint
 
   for d in subdirs:
@@ -47,8 +48,9 @@ def main(argv=None) -> int:
     ckpt = latest_checkpoint(d)
     if ckpt is None:
       p.error(f"no model_*.pt in {d}")
-    cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
-    env = make_env(task.id, 1, device=args.device, subtask=i)
+    infos = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]
+    env = make_env(with_joint_angles(task, checkpoint_joint_angles(infos)), 1, device=args.device, subtask=i)
+    cfg = infos["train_cfg"]
     runner = PrimitiveRunner(env, cfg, log_dir=None, device=env.sim.device)
     runner.load(ckpt, load_cfg=WEIGHTS_ONLY)
     export_primitive(runner.alg, env, os.path.join(d, "onnx"), subtask=i)

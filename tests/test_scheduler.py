@@ -331,6 +331,46 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
   assert res.returncode == 2 and "--scheduler-init-decisions 3 needs --scheduler-init heuristic" in res.stderr, res.stderr
 
 
+def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
+  """A checkpoint records how its policy observed the hinges without limits (ObsParams.joint_angles),
+  and one written before that record reads as "raw". A hierarchy builds its env in its primitives'
+  layout and refuses primitives that disagree; load_primitive refuses an env of the other layout."""
+  import shutil
+
+  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+  from l2r_warp.scheduler import load_primitive, make_scheduler_env
+  from l2r_warp.task import with_joint_angles
+  from tasks import get_task
+
+  narrow = get_task("car-leg-narrow")
+  cfg = primitive_train_cfg(narrow, control_hidden=(16,), design_hidden=(16,), num_steps_per_env=2)
+  for mode in ("raw", "sincos"):
+    runner = PrimitiveRunner(make_env(with_joint_angles(narrow, mode), 2, device="cpu"), cfg, log_dir=None, device="cpu")
+    for k in range(2):
+      os.makedirs(tmp_path / mode / f"subtask_{k}")
+      runner.save(str(tmp_path / mode / f"subtask_{k}" / "model_0.pt"))
+  sincos = tmp_path / "sincos" / "subtask_0" / "model_0.pt"
+  assert torch.load(sincos, map_location="cpu", weights_only=False)["infos"]["obs_joint_angles"] == "sincos"
+  for k in range(2):  # the raw run as checkpoints were written before the record
+    old = tmp_path / "raw" / f"subtask_{k}" / "model_0.pt"
+    ckpt = torch.load(old, map_location="cpu", weights_only=False)
+    assert ckpt["infos"].pop("obs_joint_angles") == "raw"
+    torch.save(ckpt, old)
+  senv = make_scheduler_env(narrow, str(tmp_path / "raw"), 2, device="cpu")
+  mjm = senv.env.sim.mjm
+  assert senv.env.obs_joint_angles == "raw"
+  assert senv.env.get_observations()["state"].shape[-1] == 11 + (mjm.nq - 7) + (mjm.nv - 6)
+  _, rew, _, _ = senv.step(torch.zeros(2, 1))  # the raw primitives act on the raw state
+  assert torch.isfinite(rew).all()
+  assert make_scheduler_env(narrow, str(tmp_path / "sincos"), 2, device="cpu").env.obs_joint_angles == "sincos"
+  shutil.copytree(tmp_path / "raw" / "subtask_0", tmp_path / "mixed" / "subtask_0")
+  shutil.copytree(tmp_path / "sincos" / "subtask_1", tmp_path / "mixed" / "subtask_1")
+  with pytest.raises(ValueError, match="observe the hinges without limits differently"):
+    make_scheduler_env(narrow, str(tmp_path / "mixed"), 2, device="cpu")
+  with pytest.raises(ValueError, match="as 'raw', the env as 'sincos'"):
+    load_primitive(str(tmp_path / "raw" / "subtask_0" / "model_0.pt"), make_env(narrow, 2, device="cpu"), 0)
+
+
 def test_exported_hierarchy_runs_without_torch_models(tmp_path):
   """export_hierarchy + OnnxHierarchy: the scheduler's choice and each control tail's action
   from onnxruntime equal torch's, and a rollout driven by the ONNX files alone matches the
@@ -349,7 +389,7 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
     last = [m for m in policy.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
     last.bias.copy_(torch.tensor([0.0, 5.0]))
   meta = export_hierarchy(s, policy, str(tmp_path / "hier"))
-  assert meta["K"] == 2 and meta["interval"] == 3
+  assert meta["K"] == 2 and meta["interval"] == 3 and meta["joint_angles"] == "sincos"
   h = OnnxHierarchy(str(tmp_path / "hier"))
 
   gobs = s.get_observations()
@@ -376,6 +416,10 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
   choices, qpos = h.rollout(onnx_env, steps=6)
   assert np.array_equal(choices, np.stack(torch_choices))
   np.testing.assert_allclose(qpos, ref_env.env.sim.qpos.numpy(), atol=1e-3)
+  from l2r_warp.task import with_joint_angles
+
+  with pytest.raises(ValueError, match="as 'sincos', the env as 'raw'"):  # an env of the other state layout
+    h.rollout(make_env(with_joint_angles(onnx_env.task, "raw"), 2, device="cpu"), steps=1)
 
 
 def test_results_table_names_what_a_resumed_training_continued():

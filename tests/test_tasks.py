@@ -84,7 +84,8 @@ def test_env_contract(task_id):
   assert set(obs.keys()) == {"task", "design", "state"}
   assert obs["task"].shape == (2, 3 * K)
   assert obs["design"].shape == (2, 2 * J)
-  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + (sim.mjm.nq - 7) + (sim.mjm.nv - 6))
+  unlimited = sum(1 for j in range(1, sim.mjm.njnt) if not sim.mjm.jnt_limited[j])  # each: (sin q, cos q)
+  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + (sim.mjm.nq - 7) + unlimited + (sim.mjm.nv - 6))
   assert env.num_actions == sim.nu and env.max_episode_length == round(task.horizon / env.dt)
   assert J == len(task.robot.lockable)
 
@@ -115,6 +116,43 @@ def test_env_contract(task_id):
   assert (rew < -task.reward.crash_penalty / 2).all(), rew
   assert (rew > -task.reward.crash_penalty * 1.5).all(), rew  # the penalty once, not more
   assert sim.qpos[1, 0].item() == pytest.approx(env.start_x[1].item(), abs=1e-4)  # back at its start
+
+
+def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():
+  """ObsParams.joint_angles "sincos" (the default): a wheel's angle q enters the state as
+  (sin q, cos q) in its place among the hinge angles, so q + 2 pi k reads as q, and q + pi does
+  not; a hinge with limits, and every hinge under "raw", is q as is."""
+  from l2r_warp.task import ObsParams, with_joint_angles
+
+  task = get_task("car-leg-narrow")
+  env, raw = make_env(task, 2, device="cpu"), make_env(with_joint_angles(task, "raw"), 2, device="cpu")
+  mjm = env.sim.mjm
+  wheels = [int(mjm.jnt_qposadr[j]) for j in range(1, mjm.njnt) if not mjm.jnt_limited[j]]
+  assert len(wheels) == 4 and env.obs_joint_angles == "sincos" and raw.obs_joint_angles == "raw"
+  gen = torch.Generator().manual_seed(0)
+  q = env.sim.qpos.clone()
+  q[:, 7:] += ((torch.rand(mjm.nq - 7, generator=gen) - 0.5) * 0.4)[None]  # both worlds alike
+  turns = torch.tensor([1.0, -3.0, 2.0, 5.0]) * 2 * math.pi
+  q[1, wheels] += turns  # world 1: each wheel some whole turns on
+  qvel = torch.zeros(2, mjm.nv)
+  for e in (env, raw):
+    e.sim.reset(qpos=q, qvel=qvel, validate=False)
+  state, state_raw = env.get_observations()["state"], raw.get_observations()["state"]
+  assert state.shape[-1] == state_raw.shape[-1] + 4
+  expect = []
+  for a in range(7, mjm.nq):
+    expect += [math.sin(q[0, a]), math.cos(q[0, a])] if a in wheels else [float(q[0, a])]
+  angles = state[:, 11:11 + len(expect)]  # after height, quat, base-frame linear and angular velocity
+  assert torch.allclose(angles[0], torch.tensor(expect), atol=1e-6)
+  assert torch.allclose(angles[1], angles[0], atol=1e-5)  # whole turns do not show
+  assert torch.equal(state_raw[:, 11:11 + mjm.nq - 7], q[:, 7:])
+  assert torch.allclose((state_raw[1] - state_raw[0])[11 + torch.tensor(wheels) - 7], turns, atol=1e-5)
+  q[1, wheels] = q[0, wheels] + math.pi  # half a turn does
+  env.sim.reset(qpos=q, qvel=qvel, validate=False)
+  s = env.get_observations()["state"]
+  assert ((s[1] - s[0]).abs() > 1.0).sum() >= 4
+  with pytest.raises(ValueError, match="joint_angles must be one of \\['raw', 'sincos'\\], got 'deg'"):
+    ObsParams(joint_angles="deg")
 
 
 def _expert(task_id, subtask, command):

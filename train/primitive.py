@@ -60,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
                  help="with --init-controller: std of the Gaussian noise (action units) added to the actions every "
                       "round executes (default 0.2; DART-style, so the labels cover the states next to the path)")
+  p.add_argument("--joint-angles", choices=("raw", "sincos"), default=None,
+                 help="how the state observes hinges without limits (wheels, rotors): sincos, (sin q, cos q); raw, q "
+                      "(the layout of checkpoints from before 2026-12-17, e.g. a primitive that joins such a run); "
+                      "default: the task's (ObsParams.joint_angles, sincos), with --resume the checkpoint's")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
 
@@ -94,14 +98,26 @@ def check_init_flags(p: argparse.ArgumentParser, args) -> None:
 def train_one(args, task, subtask: int, run_dir: str):
   import torch
 
-  from l2r_warp.env import make_env
+  from l2r_warp.env import checkpoint_joint_angles, make_env
   from l2r_warp.export import export_primitive
   from l2r_warp.primitive import design_summary
-  from l2r_warp.runner import PrimitiveRunner, check_ranks_agree, primitive_train_cfg, rank_layout, set_learning_rate
+  from l2r_warp.runner import (PrimitiveRunner, check_ranks_agree, latest_checkpoint, primitive_train_cfg, rank_layout,
+                               set_learning_rate)
+  from l2r_warp.task import with_joint_angles
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed + subtask)
-  env = make_env(task.id, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask,
+  out = os.path.join(run_dir, f"subtask_{subtask}")
+  mode = getattr(args, "joint_angles", None)
+  last = latest_checkpoint(out) if args.resume and os.path.isdir(out) else None
+  if last is not None:  # the checkpoint's observation layout, also one written before ObsParams.joint_angles
+    resumed = checkpoint_joint_angles(torch.load(last, map_location="cpu", weights_only=False).get("infos"))
+    if mode is not None and mode != resumed:
+      raise SystemExit(f"--resume: {last} observes the hinges without limits as {resumed!r}, not --joint-angles {mode}")
+    mode = resumed
+  if mode is not None:
+    task = with_joint_angles(task, mode)
+  env = make_env(task, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask,
                  curriculum=not getattr(args, "no_curriculum", False))
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
@@ -111,7 +127,6 @@ def train_one(args, task, subtask: int, run_dir: str):
                             lr_schedule=getattr(args, "lr_schedule", None) or "adaptive", **hidden)
   if getattr(args, "stage_opt_start_steps", None):
     cfg["algorithm"]["stage_opt_start_steps"] = args.stage_opt_start_steps
-  out = os.path.join(run_dir, f"subtask_{subtask}")
   os.makedirs(out, exist_ok=True)
   runner = PrimitiveRunner(env, cfg, log_dir=out, device=env.sim.device)
   expert = getattr(args, "configuration", "learned") == "expert"

@@ -332,6 +332,11 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode != 0 and "does not fit this run's network" in res.stderr, res.stderr[-3000:]
   assert "(256,)" in res.stderr and "(1024,)" in res.stderr and "Traceback" not in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
+  # and one of the other observation layout (the wheels as (sin, cos) by default; --joint-angles raw)
+  assert torch.load(out / "model_0.pt", map_location="cpu", weights_only=False)["infos"]["obs_joint_angles"] == "sincos"
+  res = subprocess.run(cmd + ["--resume", "--joint-angles", "raw"], capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode != 0 and "as 'sincos', not --joint-angles raw" in res.stderr, res.stderr[-3000:]
+  assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
   two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
   res = subprocess.run(two + ["--resume", "--action-std", "0.3", "--lr-schedule", "fixed", "--learning-rate", "1e-4"],
                        capture_output=True, text=True, env=env, timeout=900)
@@ -611,3 +616,42 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
       moved[schedule] = (runner.alg.actor.eval()(probe)[:, hub] - a0).abs().max().item()
   print("rotor commands moved by one PPO iteration:", moved)
   assert moved["fixed"] < 0.05 and moved["adaptive"] > 3 * moved["fixed"], moved
+
+
+def test_clone_error_measures_a_primitive_against_a_controller(tmp_path):
+  """scripts/clone_error.py: against itself a primitive is off by exactly 0; against zero actions by
+  its own largest action; the joint offsets and yaw are the start the controller sees; bad joint
+  names are refused with the lockable ones listed."""
+  sys.path.insert(0, os.path.join(ROOT, "scripts"))
+  from clone_error import clone_error
+
+  from l2r_warp import make_env
+  from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg
+  from tasks import get_task
+
+  task = get_task("car-leg-narrow")
+  ckpt = tmp_path / "subtask_0" / "model_0.pt"
+  os.makedirs(ckpt.parent)
+  cfg = primitive_train_cfg(task, control_hidden=(16,), design_hidden=(16,), num_steps_per_env=2)
+  PrimitiveRunner(make_env(task, 2, device="cpu"), cfg, log_dir=None, device="cpu").save(str(ckpt))
+  ctl = tmp_path / "ctl.py"
+  ctl.write_text(
+    "import torch\nfrom l2r_warp.scheduler import load_primitive\nSEEN, P = [], {}\n\n"
+    f"def same(env, step):\n  if step == 0:\n    SEEN.append(env.sim.qpos.clone())\n"
+    f"  P.setdefault('p', load_primitive({str(ckpt)!r}, env, 0))\n  return P['p'].control(env.get_observations())\n\n"
+    "def zero(env, step):\n  return torch.zeros(env.num_envs, env.num_actions)\n")
+  kw = dict(x=3.0, yaw=0.4, offsets={"fl_wheel": 1.5}, worlds=2, seconds=0.2, device="cpu")
+  same = clone_error(task, 0, str(ckpt), f"{ctl}:same", **kw)
+  assert same["max_abs_error"] == [0.0, 0.0] and same["ended_at_step"] == [None, None]
+  from tasks import import_file
+
+  q = import_file(str(ctl)).SEEN[0]
+  env = make_env(task, 1, device="cpu")
+  rest = float(env.sim.mjm.qpos0[int(env.sim.lock_qadr[env.sim.lockable.index("fl_wheel")])])
+  assert torch.allclose(q[:, 0], torch.tensor(3.0)) and same["start"]["x"] == pytest.approx(3.0)
+  assert torch.allclose(q[:, int(env.sim.lock_qadr[env.sim.lockable.index("fl_wheel")])], torch.tensor(rest + 1.5))
+  assert torch.allclose(q[:, 6], torch.tensor(math.sin(0.2)), atol=1e-6)  # quat z of yaw 0.4
+  zero = clone_error(task, 0, str(ckpt), f"{ctl}:zero", **kw)
+  assert 0.0 < max(zero["max_abs_error"]) == max(zero["per_actuator_max"].values()) <= 1.0
+  with pytest.raises(ValueError, match=r"unknown joints \['nope'\]; lockable joints are"):
+    clone_error(task, 0, str(ckpt), f"{ctl}:zero", offsets={"nope": 1.0}, worlds=1, seconds=0.04, device="cpu")

@@ -463,7 +463,7 @@ def _qpos_limited(mjm, q: int) -> bool:
 
 def checkpoint_joint_angles(infos: dict | None) -> str:
   """How the checkpoint's policy observed the hinges without limits: "raw" for checkpoints
-  written before `ObsParams.joint_angles` existed."""
+  written before `ObsParams.joint_angles` existed (they all observed raw angles)."""
   return (infos or {}).get("obs_joint_angles", "raw")
 
 

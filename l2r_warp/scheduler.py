@@ -229,7 +229,8 @@ def primitives_joint_angles(run_dir: str, task) -> str:
       modes[path] = checkpoint_joint_angles(infos)
   if len(set(modes.values())) > 1:
     raise ValueError(f"the primitives in {run_dir} observe the hinges without limits differently: {modes}; "
-                     f"retrain those on {task.obs.joint_angles!r} so that one hierarchy can share their observation")
+                     "retrain the odd ones in the others' layout (train/primitive.py --joint-angles) so that one hierarchy "
+                     "can share their observation")
   return next(iter(modes.values()), task.obs.joint_angles)
 
 

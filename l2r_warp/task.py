@@ -104,10 +104,12 @@ class ObsParams:
   count: int = 25
   behind: float = 5.0
   clip: float = 10.0
-  # how the state observes a hinge without limits (a wheel, a rotor): "sincos", as (sin q, cos q),
-  # so a policy reads its angle mod 2 pi and not how long it has been turning; "raw", q as is (the
-  # layout of every checkpoint written before this field; `obs_joint_angles` in a checkpoint's infos)
-  joint_angles: str = "sincos"
+  # how the state observes a hinge without limits (a wheel, a rotor): "raw", q as is; "sincos", as (sin
+  # q, cos q), bounded, so a policy reads its angle mod 2 pi and not how long it has turned. Raw is the
+  # default because it measured better: by the same recipe, a sincos drone clone's actions were on
+  # average 3-6x further from its teacher's (RESULTS.md, session 19). Checkpoints record theirs
+  # (`obs_joint_angles` in infos).
+  joint_angles: str = "raw"
 
   def __post_init__(self):
     if self.joint_angles not in JOINT_ANGLE_MODES:

@@ -332,10 +332,11 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode != 0 and "does not fit this run's network" in res.stderr, res.stderr[-3000:]
   assert "(256,)" in res.stderr and "(1024,)" in res.stderr and "Traceback" not in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
-  # and one of the other observation layout (the wheels as (sin, cos) by default; --joint-angles raw)
-  assert torch.load(out / "model_0.pt", map_location="cpu", weights_only=False)["infos"]["obs_joint_angles"] == "sincos"
-  res = subprocess.run(cmd + ["--resume", "--joint-angles", "raw"], capture_output=True, text=True, env=env, timeout=900)
-  assert res.returncode != 0 and "as 'sincos', not --joint-angles raw" in res.stderr, res.stderr[-3000:]
+  # and one of the other observation layout (the wheels' raw angles by default; --joint-angles sincos)
+  assert torch.load(out / "model_0.pt", map_location="cpu", weights_only=False)["infos"]["obs_joint_angles"] == "raw"
+  res = subprocess.run(cmd + ["--resume", "--joint-angles", "sincos"], capture_output=True, text=True, env=env,
+                       timeout=900)
+  assert res.returncode != 0 and "as 'raw', not --joint-angles sincos" in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
   two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
   res = subprocess.run(two + ["--resume", "--action-std", "0.3", "--lr-schedule", "fixed", "--learning-rate", "1e-4"],

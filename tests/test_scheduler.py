@@ -368,7 +368,8 @@ def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
   with pytest.raises(ValueError, match="observe the hinges without limits differently"):
     make_scheduler_env(narrow, str(tmp_path / "mixed"), 2, device="cpu")
   with pytest.raises(ValueError, match="as 'raw', the env as 'sincos'"):
-    load_primitive(str(tmp_path / "raw" / "subtask_0" / "model_0.pt"), make_env(narrow, 2, device="cpu"), 0)
+    load_primitive(str(tmp_path / "raw" / "subtask_0" / "model_0.pt"),
+                   make_env(with_joint_angles(narrow, "sincos"), 2, device="cpu"), 0)
 
 
 def test_exported_hierarchy_runs_without_torch_models(tmp_path):
@@ -389,7 +390,7 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
     last = [m for m in policy.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
     last.bias.copy_(torch.tensor([0.0, 5.0]))
   meta = export_hierarchy(s, policy, str(tmp_path / "hier"))
-  assert meta["K"] == 2 and meta["interval"] == 3 and meta["joint_angles"] == "sincos"
+  assert meta["K"] == 2 and meta["interval"] == 3 and meta["joint_angles"] == "raw"
   h = OnnxHierarchy(str(tmp_path / "hier"))
 
   gobs = s.get_observations()
@@ -418,8 +419,8 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
   np.testing.assert_allclose(qpos, ref_env.env.sim.qpos.numpy(), atol=1e-3)
   from l2r_warp.task import with_joint_angles
 
-  with pytest.raises(ValueError, match="as 'sincos', the env as 'raw'"):  # an env of the other state layout
-    h.rollout(make_env(with_joint_angles(onnx_env.task, "raw"), 2, device="cpu"), steps=1)
+  with pytest.raises(ValueError, match="as 'raw', the env as 'sincos'"):  # an env of the other state layout
+    h.rollout(make_env(with_joint_angles(onnx_env.task, "sincos"), 2, device="cpu"), steps=1)
 
 
 def test_results_table_names_what_a_resumed_training_continued():

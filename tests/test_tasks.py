@@ -84,8 +84,8 @@ def test_env_contract(task_id):
   assert set(obs.keys()) == {"task", "design", "state"}
   assert obs["task"].shape == (2, 3 * K)
   assert obs["design"].shape == (2, 2 * J)
-  unlimited = sum(1 for j in range(1, sim.mjm.njnt) if not sim.mjm.jnt_limited[j])  # each: (sin q, cos q)
-  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + (sim.mjm.nq - 7) + unlimited + (sim.mjm.nv - 6))
+  assert env.obs_joint_angles == "raw"  # the default: every hinge angle as it is
+  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + (sim.mjm.nq - 7) + (sim.mjm.nv - 6))
   assert env.num_actions == sim.nu and env.max_episode_length == round(task.horizon / env.dt)
   assert J == len(task.robot.lockable)
 
@@ -119,13 +119,13 @@ def test_env_contract(task_id):
 
 
 def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():
-  """ObsParams.joint_angles "sincos" (the default): a wheel's angle q enters the state as
+  """ObsParams.joint_angles "sincos": a wheel's angle q enters the state as
   (sin q, cos q) in its place among the hinge angles, so q + 2 pi k reads as q, and q + pi does
-  not; a hinge with limits, and every hinge under "raw", is q as is."""
+  not; a hinge with limits, and every hinge under "raw" (the default), is q as is."""
   from l2r_warp.task import ObsParams, with_joint_angles
 
   task = get_task("car-leg-narrow")
-  env, raw = make_env(task, 2, device="cpu"), make_env(with_joint_angles(task, "raw"), 2, device="cpu")
+  env, raw = make_env(with_joint_angles(task, "sincos"), 2, device="cpu"), make_env(task, 2, device="cpu")
   mjm = env.sim.mjm
   wheels = [int(mjm.jnt_qposadr[j]) for j in range(1, mjm.njnt) if not mjm.jnt_limited[j]]
   assert len(wheels) == 4 and env.obs_joint_angles == "sincos" and raw.obs_joint_angles == "raw"

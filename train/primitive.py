@@ -61,9 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="with --init-controller: std of the Gaussian noise (action units) added to the actions every "
                       "round executes (default 0.2; DART-style, so the labels cover the states next to the path)")
   p.add_argument("--joint-angles", choices=("raw", "sincos"), default=None,
-                 help="how the state observes hinges without limits (wheels, rotors): sincos, (sin q, cos q); raw, q "
-                      "(the layout of checkpoints from before 2026-12-17, e.g. a primitive that joins such a run); "
-                      "default: the task's (ObsParams.joint_angles, sincos), with --resume the checkpoint's")
+                 help="how the state observes hinges without limits (wheels, rotors): raw, q; sincos, (sin q, cos q) "
+                      "(bounded; a hierarchy needs all its primitives in one layout); default: the task's "
+                      "(ObsParams.joint_angles, raw), with --resume the checkpoint's")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
 

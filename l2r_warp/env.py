@@ -136,7 +136,7 @@ class ReconfigEnv(VecEnv):
     # the hinges' angle features, in qpos order: q of a hinge with limits; (sin q, cos q) of one
     # without (task.obs.joint_angles "sincos"), or q as is ("raw")
     self.obs_joint_angles = o.joint_angles
-    unlimited = [q - 7 for q in range(7, sim.mjm.nq) if not _qpos_limited(sim.mjm, q)]
+    unlimited = [int(sim.mjm.jnt_qposadr[j]) - 7 for j in range(1, sim.mjm.njnt) if not _hinge_limited(sim.mjm, j)]
     self._unlimited_q = torch.tensor(unlimited, device=dev, dtype=torch.long)
     self._sincos = o.joint_angles == "sincos" and bool(unlimited)
     if self._sincos:  # gather index into cat([q, sin q_unlimited, cos q_unlimited])
@@ -452,9 +452,8 @@ class ReconfigEnv(VecEnv):
     return self.get_observations(), rew, dones.long(), extras
 
 
-def _qpos_limited(mjm, q: int) -> bool:
-  """Whether the hinge at qpos address `q` has limits."""
-  j = int(np.flatnonzero(np.asarray(mjm.jnt_qposadr) == q)[0])
+def _hinge_limited(mjm, j: int) -> bool:
+  """Whether joint `j` (after the free base, so a hinge) has limits."""
   if int(mjm.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_HINGE):
     raise ValueError(f"joint {mjm.joint(j).name}: the state observation takes every joint after the free base "
                      f"to be a hinge, got type {int(mjm.jnt_type[j])}")
@@ -465,6 +464,14 @@ def checkpoint_joint_angles(infos: dict | None) -> str:
   """How the checkpoint's policy observed the hinges without limits: "raw" for checkpoints
   written before `ObsParams.joint_angles` existed (they all observed raw angles)."""
   return (infos or {}).get("obs_joint_angles", "raw")
+
+
+def require_joint_angles(env: "ReconfigEnv", mode: str, what: str, hint: str = "") -> None:
+  """Refuses `what` (a checkpoint, an exported hierarchy), which observes the hinges without
+  limits as `mode`, on an env that observes them otherwise."""
+  if mode != env.obs_joint_angles:
+    raise ValueError(f"{what} observes the hinges without limits as {mode!r}, the env as {env.obs_joint_angles!r}: "
+                     f"build the env from with_joint_angles(task, {mode!r}) {hint}".rstrip())
 
 
 def make_env(task: str | TaskSpec, num_envs: int, device: str | None = None, seed: int = 0,

@@ -37,7 +37,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   `controllers` {subtask: "PATH.py:NAME"}: scripted controllers in place of (or, where the run
   has none, as) those sub-tasks' primitives, in their expert configurations (modes primitive and
   heuristic: a learned scheduler knows only its run's primitives)."""
-  from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, latest_checkpoint
+  from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, checkpoint_infos, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
   t0 = time.monotonic()
@@ -94,7 +94,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     results["lookahead"] = act.lookahead
   else:
     ckpt = latest_checkpoint(sched_dir)
-    cfg = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["train_cfg"]
+    cfg = checkpoint_infos(ckpt)["train_cfg"]
     runner = SchedulerRunner(senv, cfg, log_dir=None, device=e.sim.device)
     runner.load(ckpt, load_cfg=WEIGHTS_ONLY)  # also a compact checkpoint (no optimizer state)
     act = runner.get_inference_policy(device=e.sim.device)

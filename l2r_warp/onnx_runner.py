@@ -44,10 +44,9 @@ class OnnxHierarchy:
     Returns the chosen configuration per decision and the final qpos."""
     import torch
 
-    mode = self.meta.get("joint_angles", "raw")  # hierarchy.json before the field: raw angles
-    if env.obs_joint_angles != mode:
-      raise ValueError(f"the hierarchy observes the hinges without limits as {mode!r}, the env as "
-                       f"{env.obs_joint_angles!r}: build the env from with_joint_angles(task, {mode!r})")
+    from l2r_warp.env import require_joint_angles
+
+    require_joint_angles(env, self.meta.get("joint_angles", "raw"), "the hierarchy")  # older hierarchy.json: raw
     n = env.num_envs
     current = np.full(n, self.meta["initial"], dtype=np.int64)
     env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]))

@@ -100,6 +100,12 @@ def latest_checkpoint(run_dir: str) -> str | None:
   return max(found)[1] if found else None
 
 
+def checkpoint_infos(path: str) -> dict:
+  """The `infos` a checkpoint was saved with (train_cfg, task, obs_joint_angles, ...), read
+  without its tensors (memory-mapped), for deciding how to build what loads it."""
+  return torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("infos") or {}
+
+
 def atomic_torch_save(obj, path: str) -> None:
   """torch.save to a temporary name, then renamed: never a half-written checkpoint."""
   tmp = f"{path}.tmp-{os.getpid()}"

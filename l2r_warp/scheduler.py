@@ -26,9 +26,9 @@ from rsl_rl.env import VecEnv
 from rsl_rl.modules.distribution import Distribution
 from tensordict import TensorDict
 
-from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles
+from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles, require_joint_angles
 from l2r_warp.primitive import ControlActor, DesignTails, joint_ranges
-from l2r_warp.runner import latest_checkpoint
+from l2r_warp.runner import checkpoint_infos, latest_checkpoint
 from l2r_warp.task import with_joint_angles
 
 
@@ -150,10 +150,7 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   cfg = (ckpt.get("infos") or {}).get("train_cfg")
   if cfg is None:
     raise ValueError(f"{path} has no train_cfg: not a checkpoint written by PrimitiveRunner")
-  mode = checkpoint_joint_angles(ckpt.get("infos"))
-  if mode != env.obs_joint_angles:
-    raise ValueError(f"{path} observes the hinges without limits as {mode!r}, the env as {env.obs_joint_angles!r}: "
-                     f"build the env from with_joint_angles(task, {mode!r}) (make_scheduler_env does)")
+  require_joint_angles(env, checkpoint_joint_angles(ckpt.get("infos")), path, "(make_scheduler_env does)")
   obs = env.get_observations()
   sim = env.sim
   a_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
@@ -218,15 +215,15 @@ def _primitive_dirs(run_dir: str) -> list[str]:
   return sorted(glob.glob(os.path.join(run_dir, "subtask_*")), key=lambda p: int(p.rsplit("_", 1)[1]))
 
 
-def primitives_joint_angles(run_dir: str, task) -> str:
+def primitives_joint_angles(run_dir: str, task, skip=()) -> str:
   """The `ObsParams.joint_angles` the run's primitives were trained with (the task's own if the
-  run has none, e.g. scripted controllers only); a run whose primitives disagree is refused."""
+  run has none, e.g. scripted controllers only); a run whose primitives disagree is refused.
+  `skip`: sub-tasks whose primitive is not loaded (a scripted controller takes its place)."""
   modes = {}
   for d in _primitive_dirs(run_dir):
     path = latest_checkpoint(d)
-    if path is not None:
-      infos = torch.load(path, map_location="cpu", weights_only=False).get("infos")
-      modes[path] = checkpoint_joint_angles(infos)
+    if path is not None and int(d.rsplit("_", 1)[1]) not in skip:
+      modes[path] = checkpoint_joint_angles(checkpoint_infos(path))
   if len(set(modes.values())) > 1:
     raise ValueError(f"the primitives in {run_dir} observe the hinges without limits differently: {modes}; "
                      "retrain the odd ones in the others' layout (train/primitive.py --joint-angles) so that one hierarchy "
@@ -509,7 +506,7 @@ def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, se
     from tasks import get_task
 
     task = get_task(task)
-  task = with_joint_angles(task, primitives_joint_angles(primitives_dir, task))
+  task = with_joint_angles(task, primitives_joint_angles(primitives_dir, task, skip=set(controllers or {})))
   env = make_env(task, num_envs, device=device, seed=seed, subtask=start_subtask)
   prims = load_primitives(primitives_dir, env, controllers)
   initial = 0

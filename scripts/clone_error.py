@@ -45,6 +45,7 @@ def clone_error(task, subtask: int, checkpoint: str, controller: str, x: float |
 
   from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles
   from l2r_warp.primitive import load_controller
+  from l2r_warp.runner import checkpoint_infos
   from l2r_warp.scheduler import load_primitive
   from l2r_warp.task import with_joint_angles
 
@@ -55,7 +56,7 @@ def clone_error(task, subtask: int, checkpoint: str, controller: str, x: float |
   if bad:
     raise ValueError(f"joint offsets name unknown joints {bad}; lockable joints are {sorted(task.robot.lockable)}")
   fn = load_controller(controller)
-  infos = torch.load(checkpoint, map_location="cpu", weights_only=False).get("infos")
+  infos = checkpoint_infos(checkpoint)
   subs = list(task.subtasks)  # one start for every world: no spreads
   subs[subtask] = dataclasses.replace(subs[subtask], start_spread=0.0, start_yaw=0.0, start_joint_spread={},
                                       **({"x": float(x)} if x is not None else {}))

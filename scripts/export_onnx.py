@@ -34,12 +34,10 @@ def main(argv=None) -> int:
   subdirs = sorted(glob.glob(os.path.join(args.run, "subtask_*")))
   if not subdirs:
     p.error(f"--run {args.run!r} has no subtask_<i>/ directories")
-  import torch
-
   from l2r_warp.env import checkpoint_joint_angles, make_env
   from l2r_warp.export import export_hierarchy, export_primitive
+  from l2r_warp.runner import WEIGHTS_ONLY, PrimitiveRunner, SchedulerRunner, checkpoint_infos, latest_checkpoint
   from l2r_warp.task import with_joint_angles
-  from l2r_warp.runner import WEIGHTS_ONLY, PrimitiveRunner, SchedulerRunner, latest_checkpoint
 
   for d in subdirs:
     i = int(d.rsplit("_", 1)[1])
@@ -48,7 +46,7 @@ def main(argv=None) -> int:
     ckpt = latest_checkpoint(d)
     if ckpt is None:
       p.error(f"no model_*.pt in {d}")
-    infos = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]
+    infos = checkpoint_infos(ckpt)
     env = make_env(with_joint_angles(task, checkpoint_joint_angles(infos)), 1, device=args.device, subtask=i)
     cfg = infos["train_cfg"]
     runner = PrimitiveRunner(env, cfg, log_dir=None, device=env.sim.device)
@@ -60,7 +58,7 @@ def main(argv=None) -> int:
     ckpt = latest_checkpoint(sdir)
     if ckpt is None:
       p.error(f"--hierarchy: no scheduler checkpoint in {sdir}")
-    info = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]
+    info = checkpoint_infos(ckpt)
     from l2r_warp.scheduler import make_scheduler_env
 
     senv = make_scheduler_env(task, args.run, 1, args.device, 0, interval=info.get("interval"))

@@ -367,6 +367,10 @@ def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
   shutil.copytree(tmp_path / "sincos" / "subtask_1", tmp_path / "mixed" / "subtask_1")
   with pytest.raises(ValueError, match="observe the hinges without limits differently"):
     make_scheduler_env(narrow, str(tmp_path / "mixed"), 2, device="cpu")
+  ctl = tmp_path / "ctl.py"  # a scripted controller in sub-task 1's place: its checkpoint is not loaded, nor counted
+  ctl.write_text("import torch\n\ndef zero(env, step):\n  return torch.zeros(env.num_envs, env.num_actions)\n")
+  assert make_scheduler_env(narrow, str(tmp_path / "mixed"), 2, device="cpu",
+                            controllers={1: f"{ctl}:zero"}).env.obs_joint_angles == "raw"
   with pytest.raises(ValueError, match="as 'raw', the env as 'sincos'"):
     load_primitive(str(tmp_path / "raw" / "subtask_0" / "model_0.pt"),
                    make_env(with_joint_angles(narrow, "sincos"), 2, device="cpu"), 0)

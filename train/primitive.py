@@ -101,8 +101,8 @@ def train_one(args, task, subtask: int, run_dir: str):
   from l2r_warp.env import checkpoint_joint_angles, make_env
   from l2r_warp.export import export_primitive
   from l2r_warp.primitive import design_summary
-  from l2r_warp.runner import (PrimitiveRunner, check_ranks_agree, latest_checkpoint, primitive_train_cfg, rank_layout,
-                               set_learning_rate)
+  from l2r_warp.runner import (PrimitiveRunner, check_ranks_agree, checkpoint_infos, latest_checkpoint,
+                               primitive_train_cfg, rank_layout, set_learning_rate)
   from l2r_warp.task import with_joint_angles
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
@@ -111,7 +111,7 @@ def train_one(args, task, subtask: int, run_dir: str):
   mode = getattr(args, "joint_angles", None)
   last = latest_checkpoint(out) if args.resume and os.path.isdir(out) else None
   if last is not None:  # the checkpoint's observation layout, also one written before ObsParams.joint_angles
-    resumed = checkpoint_joint_angles(torch.load(last, map_location="cpu", weights_only=False).get("infos"))
+    resumed = checkpoint_joint_angles(checkpoint_infos(last))
     if mode is not None and mode != resumed:
       raise SystemExit(f"--resume: {last} observes the hinges without limits as {resumed!r}, not --joint-angles {mode}")
     mode = resumed

@@ -24,6 +24,9 @@
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}, all of them in $OUT_DIR/RESULTS.md; $OUT_DIR/DONE once finished.
 # STOP_AFTER=primitives ends the run after the primitives (no scheduler, no comparison). COMPARE_EXTRA: more
 # flags for scripts/compare.py (e.g. "--lookaheads 5": the heuristic at a 5-m lookahead as well).
+# PRIM_COPY ("DST=SRC ...", e.g. "2=0"): sub-task DST is not trained; once the primitives are done, SRC's
+# run directory is copied in its place and its run.json says copied_from (e.g. a walker that walks both
+# tunnels of fly-walk-mount, whose terrain profiles are the same).
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 read -r -a PRIM_ITERS <<< "${PRIM_ITERATIONS:-}"
@@ -52,10 +55,27 @@ EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 PRIM_SAVE_INTERVAL=${PRIM_SAVE_INTERVAL:-100}
 [[ "$PRIM_SAVE_INTERVAL" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_SAVE_INTERVAL must be a positive integer, got '$PRIM_SAVE_INTERVAL'" >&2; exit 2; }
+declare -A COPY_OF  # PRIM_COPY: DST -> SRC
+for c in ${PRIM_COPY:-}; do
+  [[ "$c" =~ ^([0-9]+)=([0-9]+)$ ]] || { echo "[reproduce] PRIM_COPY entries must be DST=SRC sub-task indices, got '$c'" >&2; exit 2; }
+  dst=${BASH_REMATCH[1]} src=${BASH_REMATCH[2]}
+  ((dst != src)) || { echo "[reproduce] PRIM_COPY '$c' copies sub-task $dst onto itself" >&2; exit 2; }
+  [[ -z "${COPY_OF[$dst]:-}" ]] || { echo "[reproduce] PRIM_COPY names sub-task $dst twice as a destination" >&2; exit 2; }
+  COPY_OF[$dst]=$src
+done
+for dst in "${!COPY_OF[@]}"; do
+  [[ -z "${COPY_OF[${COPY_OF[$dst]}]:-}" ]] || { echo "[reproduce] PRIM_COPY: sub-task ${COPY_OF[$dst]} is copied from, so it cannot be a copy itself" >&2; exit 2; }
+done
 declare -A NSUB  # sub-tasks per task, read once
 for t in $TASKS; do  # a sub-task that is not trained (PRIM_ITERATIONS entry 0) needs its checkpoint now, not after the benches
   NSUB[$t]=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
+  for i in "${!COPY_OF[@]}"; do
+    for j in "$i" "${COPY_OF[$i]}"; do
+      ((j < NSUB[$t])) || { echo "[reproduce] PRIM_COPY: $t has sub-tasks 0..$((NSUB[$t] - 1)), so '$j' is none of them" >&2; exit 2; }
+    done
+  done
   for ((i = 0; i < NSUB[$t]; i++)); do
+    [[ -n "${COPY_OF[$i]:-}" ]] && continue  # a copy needs no checkpoint of its own
     if [[ "${PRIM_ITERS[$i]:--}" == 0 ]] && ! ls "$OUT_DIR/runs/$t/pipeline/subtask_$i"/model_*.pt > /dev/null 2>&1; then
       echo "[reproduce] PRIM_ITERATIONS entry $i is 0 (not trained) but $OUT_DIR/runs/$t/pipeline/subtask_$i/ has no model_*.pt checkpoint" >&2
       exit 2
@@ -96,6 +116,7 @@ pids=()
 for t in $TASKS; do
   for ((i = 0; i < NSUB[$t]; i++)); do
     its=${PRIM_ITERS[$i]:--}
+    [[ -n "${COPY_OF[$i]:-}" ]] && { echo "[reproduce] $t sub-task $i: not trained, a copy of sub-task ${COPY_OF[$i]} (PRIM_COPY)"; continue; }
     [[ "$its" == 0 ]] && { echo "[reproduce] $t sub-task $i: not trained (PRIM_ITERATIONS), its checkpoint is kept"; continue; }
     [[ "$its" == "-" ]] && its=$MAX_ITERATIONS
     own="PRIM_EXTRA_$i"
@@ -108,6 +129,15 @@ done
 fail=0
 for p in "${pids[@]}"; do wait "$p" || fail=1; done
 [[ $fail == 0 ]] || { echo "[reproduce] a primitive training failed (see $OUT_DIR/logs)"; exit 1; }
+for t in $TASKS; do
+  for i in "${!COPY_OF[@]}"; do
+    src=$OUT_DIR/runs/$t/pipeline/subtask_${COPY_OF[$i]} dst=$OUT_DIR/runs/$t/pipeline/subtask_$i
+    rm -rf "$dst" && cp -r "$src" "$dst"
+    python -c "import json, os, sys; p = os.path.join(sys.argv[1], 'run.json'); os.path.exists(p) or sys.exit(0)
+r = json.load(open(p)); r['copied_from'] = sys.argv[2]; json.dump(r, open(p, 'w'), indent=1)" "$dst" "subtask_${COPY_OF[$i]} (PRIM_COPY)"
+    echo "[reproduce] $t sub-task $i: a copy of sub-task ${COPY_OF[$i]}"
+  done
+done
 if [[ "${STOP_AFTER:-}" == primitives ]]; then
   touch "$OUT_DIR/DONE"
   echo "[reproduce] STOP_AFTER=primitives: done after the primitives: $OUT_DIR"

@@ -465,10 +465,40 @@ def test_reproduce_rejects_bad_settings_before_any_training(tmp_path):
                       f"{tmp_path / 'out'}/runs/car-leg-stairs/pipeline/subtask_0/ has no model_"),
                      ({"STOP_AFTER": "scheduler"}, "STOP_AFTER must be empty or 'primitives', got 'scheduler'"),
                      ({"PRIM_EXTRA_2": "--action-std 0.5"}, "PRIM_EXTRA_2: car-leg-stairs has sub-tasks 0..1, so '2' is none"),
+                     ({"PRIM_COPY": "1:0"}, "PRIM_COPY entries must be DST=SRC sub-task indices, got '1:0'"),
+                     ({"PRIM_COPY": "1=1"}, "PRIM_COPY '1=1' copies sub-task 1 onto itself"),
+                     ({"PRIM_COPY": "1=0 1=0"}, "PRIM_COPY names sub-task 1 twice as a destination"),
+                     ({"PRIM_COPY": "1=0 0=1"}, "cannot be a copy itself"),
+                     ({"PRIM_COPY": "2=0"}, "PRIM_COPY: car-leg-stairs has sub-tasks 0..1, so '2' is none of them"),
                      ]:
     res = subprocess.run(["bash", script], capture_output=True, text=True, env={**env, **extra}, timeout=300)
     assert res.returncode == 2 and msg in res.stderr, (extra, res.stdout[-1000:], res.stderr[-1000:])
     assert not (tmp_path / "out" / "logs").exists()
+
+
+def test_reproduce_copies_a_primitive_in_place_of_another(tmp_path):
+  """PRIM_COPY="1=0": sub-task 1 is not trained and needs no checkpoint of its own; after the
+  primitives, sub-task 0's directory is copied in its place, byte for byte, and its run.json says
+  what it is a copy of (compare.py prints that)."""
+  out = tmp_path / "out"
+  src = out / "runs" / "car-leg-stairs" / "pipeline" / "subtask_0"
+  src.mkdir(parents=True)
+  (src / "model_7.pt").write_bytes(b"weights")
+  (src / "run.json").write_text(json.dumps({"command": "python train/primitive.py --subtask 0", "iterations": 7}))
+  env = dict(os.environ, PYTHONPATH=os.path.abspath(ROOT), PATH=os.path.dirname(sys.executable) + os.pathsep
+             + os.environ.get("PATH", ""), TASKS="car-leg-stairs", BENCH="0", OUT_DIR=str(out), PRIM_ITERATIONS="0",
+             PRIM_COPY="1=0", STOP_AFTER="primitives")
+  res = subprocess.run(["bash", os.path.join(ROOT, "scripts", "reproduce.sh")], capture_output=True, text=True, env=env,
+                       timeout=300)
+  assert res.returncode == 0, res.stdout[-1000:] + res.stderr[-1000:]
+  assert "sub-task 1: not trained, a copy of sub-task 0 (PRIM_COPY)" in res.stdout, res.stdout
+  dst = out / "runs" / "car-leg-stairs" / "pipeline" / "subtask_1"
+  assert (dst / "model_7.pt").read_bytes() == b"weights"
+  run = json.loads((dst / "run.json").read_text())
+  assert run == {"command": "python train/primitive.py --subtask 0", "iterations": 7,
+                 "copied_from": "subtask_0 (PRIM_COPY)"}
+  assert "copied_from" not in json.loads((src / "run.json").read_text())
+  assert not list((out / "logs").glob("*_primitive_*.log"))  # nothing was trained
 
 
 def test_detached_rejects_bad_input(tmp_path):

@@ -133,8 +133,9 @@ for t in $TASKS; do
   for i in "${!COPY_OF[@]}"; do
     src=$OUT_DIR/runs/$t/pipeline/subtask_${COPY_OF[$i]} dst=$OUT_DIR/runs/$t/pipeline/subtask_$i
     rm -rf "$dst" && cp -r "$src" "$dst"
-    python -c "import json, os, sys; p = os.path.join(sys.argv[1], 'run.json'); os.path.exists(p) or sys.exit(0)
-r = json.load(open(p)); r['copied_from'] = sys.argv[2]; json.dump(r, open(p, 'w'), indent=1)" "$dst" "subtask_${COPY_OF[$i]} (PRIM_COPY)"
+    python -c "import json, os, sys; from l2r_warp.evaluation import write_json; p = os.path.join(sys.argv[1], 'run.json')
+os.path.exists(p) or sys.exit(0); r = json.load(open(p)); r['copied_from'] = sys.argv[2]; write_json(r, p)" \
+      "$dst" "subtask_${COPY_OF[$i]} (PRIM_COPY)"
     echo "[reproduce] $t sub-task $i: a copy of sub-task ${COPY_OF[$i]}"
   done
 done

@@ -67,3 +67,63 @@ def resolve_task(p: argparse.ArgumentParser, args):
     p.error(f"--device must be cpu or cuda[:N], got {device!r}")
   args.task = ref  # as given: subprocesses (--gpus) resolve it again
   return task
+
+
+def parse_copies(entries, n_subtasks: int, task_id: str, what: str = "--copy") -> dict[int, int]:
+  """Sub-task copies given as "DST=SRC" (train/pipeline.py --copy, reproduce.sh PRIM_COPY):
+  sub-task DST is not trained, SRC's trained primitive stands in for it. Returns {DST: SRC};
+  raises ValueError naming the bad entry: not DST=SRC, a copy onto itself, a destination named
+  twice, a copy of a copy, an index outside the task's sub-tasks."""
+  import re
+
+  copies: dict[int, int] = {}
+  for e in entries:
+    m = re.fullmatch(r"([0-9]+)=([0-9]+)", e)
+    if not m:
+      raise ValueError(f"{what} entries must be DST=SRC sub-task indices, got '{e}'")
+    dst, src = int(m[1]), int(m[2])
+    if dst == src:
+      raise ValueError(f"{what} '{e}' copies sub-task {dst} onto itself")
+    if dst in copies:
+      raise ValueError(f"{what} names sub-task {dst} twice as a destination")
+    copies[dst] = src
+  for src in copies.values():
+    if src in copies:
+      raise ValueError(f"{what}: sub-task {src} is copied from, so it cannot be a copy itself")
+  for dst, src in copies.items():
+    for j in (dst, src):
+      if j >= n_subtasks:
+        raise ValueError(f"{what}: {task_id} has sub-tasks 0..{n_subtasks - 1}, so '{j}' is none of them")
+  return copies
+
+
+def copy_primitive(run_dir: str, dst: int, src: int, note: str) -> str:
+  """Puts a copy of <run_dir>/subtask_SRC/ in place of subtask_DST/ (replaced if there) and marks
+  its run.json `copied_from: note`. The copy is made beside it and renamed into place, so an
+  interrupted copy leaves no half-written sub-task. Returns the destination."""
+  import json
+  import os
+  import shutil
+
+  from l2r_warp.evaluation import write_json
+
+  src_dir, dst_dir = (os.path.join(run_dir, f"subtask_{i}") for i in (src, dst))
+  if not os.path.isdir(src_dir):
+    raise FileNotFoundError(f"sub-task {src} cannot be copied to {dst}: {src_dir} does not exist")
+  tmp = f"{dst_dir}.tmp-{os.getpid()}"
+  shutil.rmtree(tmp, ignore_errors=True)
+  shutil.copytree(src_dir, tmp)
+  run_json = os.path.join(tmp, "run.json")
+  if os.path.exists(run_json):
+    with open(run_json) as f:
+      run = json.load(f)
+    run["copied_from"] = note
+    write_json(run, run_json)
+  if os.path.exists(dst_dir):
+    old = f"{dst_dir}.old-{os.getpid()}"
+    os.replace(dst_dir, old)
+    os.replace(tmp, dst_dir)
+    shutil.rmtree(old)
+  else:
+    os.replace(tmp, dst_dir)
+  return dst_dir

@@ -55,25 +55,21 @@ EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 PRIM_SAVE_INTERVAL=${PRIM_SAVE_INTERVAL:-100}
 [[ "$PRIM_SAVE_INTERVAL" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_SAVE_INTERVAL must be a positive integer, got '$PRIM_SAVE_INTERVAL'" >&2; exit 2; }
-declare -A COPY_OF  # PRIM_COPY: DST -> SRC
-for c in ${PRIM_COPY:-}; do
-  [[ "$c" =~ ^([0-9]+)=([0-9]+)$ ]] || { echo "[reproduce] PRIM_COPY entries must be DST=SRC sub-task indices, got '$c'" >&2; exit 2; }
-  dst=${BASH_REMATCH[1]} src=${BASH_REMATCH[2]}
-  ((dst != src)) || { echo "[reproduce] PRIM_COPY '$c' copies sub-task $dst onto itself" >&2; exit 2; }
-  [[ -z "${COPY_OF[$dst]:-}" ]] || { echo "[reproduce] PRIM_COPY names sub-task $dst twice as a destination" >&2; exit 2; }
-  COPY_OF[$dst]=$src
-done
-for dst in "${!COPY_OF[@]}"; do
-  [[ -z "${COPY_OF[${COPY_OF[$dst]}]:-}" ]] || { echo "[reproduce] PRIM_COPY: sub-task ${COPY_OF[$dst]} is copied from, so it cannot be a copy itself" >&2; exit 2; }
-done
+declare -A COPY_OF  # PRIM_COPY: DST -> SRC, checked by l2r_warp.cli.parse_copies (as train/pipeline.py --copy)
 declare -A NSUB  # sub-tasks per task, read once
 for t in $TASKS; do  # a sub-task that is not trained (PRIM_ITERATIONS entry 0) needs its checkpoint now, not after the benches
-  NSUB[$t]=$(python -c "from tasks import get_task; print(len(get_task('$t').subtasks))")
-  for i in "${!COPY_OF[@]}"; do
-    for j in "$i" "${COPY_OF[$i]}"; do
-      ((j < NSUB[$t])) || { echo "[reproduce] PRIM_COPY: $t has sub-tasks 0..$((NSUB[$t] - 1)), so '$j' is none of them" >&2; exit 2; }
-    done
-  done
+  plan=$(python -c "import sys
+from l2r_warp.cli import parse_copies
+from tasks import get_task
+n = len(get_task(sys.argv[1]).subtasks)
+try:
+  copies = parse_copies(sys.argv[2].split(), n, sys.argv[1], 'PRIM_COPY')
+except ValueError as e:
+  sys.exit(f'[reproduce] {e}')
+print(n, *(f'{d}={s}' for d, s in copies.items()))" "$t" "${PRIM_COPY:-}") || exit 2
+  read -r -a plan <<< "$plan"
+  NSUB[$t]=${plan[0]}
+  for c in "${plan[@]:1}"; do COPY_OF[${c%=*}]=${c#*=}; done
   for ((i = 0; i < NSUB[$t]; i++)); do
     [[ -n "${COPY_OF[$i]:-}" ]] && continue  # a copy needs no checkpoint of its own
     if [[ "${PRIM_ITERS[$i]:--}" == 0 ]] && ! ls "$OUT_DIR/runs/$t/pipeline/subtask_$i"/model_*.pt > /dev/null 2>&1; then
@@ -131,11 +127,8 @@ for p in "${pids[@]}"; do wait "$p" || fail=1; done
 [[ $fail == 0 ]] || { echo "[reproduce] a primitive training failed (see $OUT_DIR/logs)"; exit 1; }
 for t in $TASKS; do
   for i in "${!COPY_OF[@]}"; do
-    src=$OUT_DIR/runs/$t/pipeline/subtask_${COPY_OF[$i]} dst=$OUT_DIR/runs/$t/pipeline/subtask_$i
-    rm -rf "$dst" && cp -r "$src" "$dst"
-    python -c "import json, os, sys; from l2r_warp.evaluation import write_json; p = os.path.join(sys.argv[1], 'run.json')
-os.path.exists(p) or sys.exit(0); r = json.load(open(p)); r['copied_from'] = sys.argv[2]; write_json(r, p)" \
-      "$dst" "subtask_${COPY_OF[$i]} (PRIM_COPY)"
+    python -c "import sys; from l2r_warp.cli import copy_primitive; copy_primitive(*sys.argv[1:2], *map(int, sys.argv[2:4]), sys.argv[4])" \
+      "$OUT_DIR/runs/$t/pipeline" "$i" "${COPY_OF[$i]}" "subtask_${COPY_OF[$i]} (PRIM_COPY)"
     echo "[reproduce] $t sub-task $i: a copy of sub-task ${COPY_OF[$i]}"
   done
 done

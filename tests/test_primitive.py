@@ -514,7 +514,7 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   examples/fly_walk_scripted.py's flight (a PD hover controller, a function of the observed state
   and terrain) into the mount drone's control tail. The controller lifts the drone from x 54 over
   the 15-m mountain (its top at x 65-125) at ~3.7 m/s. The clone, run alone (deterministic mean,
-  fresh worlds, 6 s), must not crash, must climb above 12 m (the controller's altitude target is
+  fresh worlds, 5.6 s), must not crash, must climb above 12 m (the controller's altitude target is
   3 m above the highest ground 15 m ahead: 18 m) and fly more than 5 m forward; a clone that only
   hovers or drifts fails. Its mean is within 20 % of the actions' RMS on the samples, the action
   std is left as it was, and the critic fits the clone's returns to within their standard
@@ -528,6 +528,8 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg, set_learning_rate
   from tasks import get_task
 
+  STEPS = 120  # control steps (4.8 s) of each warm-start round. The scripted flight spins up for ~20
+  # steps, is above 12 m by step 75 and 5 m forward by step ~108, 8 m by step 140
   torch.manual_seed(0)  # the clone's samples and PPO's noise do not depend on the tests run before
   task = get_task("fly-walk-mount")
   n = 8
@@ -559,7 +561,10 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   task = dataclasses.replace(task, subtasks=[*task.subtasks[:1], dataclasses.replace(
     task.subtasks[1], start_spread=0.0, start_yaw=0.0, start_joint_spread={}), *task.subtasks[2:]])
   env = ReconfigEnv(task, n, device="cpu", subtask=1)
-  cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128), action_std=0.5)
+  # 12 rollout steps per PPO iteration, not 24: the two iterations below compare schedules, and the
+  # env steps are most of this test's time on the CPU
+  cfg = primitive_train_cfg(task, control_hidden=(256, 256), design_hidden=(128, 128), action_std=0.5,
+                            num_steps_per_env=12)
   runner = PrimitiveRunner(env, cfg, log_dir=None, device="cpu")
   controller = load_controller(os.path.join(ROOT, "examples", "fly_walk_scripted.py") + ":flight_policy")
   with pytest.raises(ValueError, match="fixed configuration"):
@@ -567,8 +572,8 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   runner.alg.set_fixed_design(*env.configuration_tensors(task.subtasks[1].expert))
   with pytest.raises(ValueError, match="dagger must be an integer >= 0, got 0.5"):
     imitate_controller(runner.alg, env, controller, 10, dagger=0.5)
-  fit = imitate_controller(runner.alg, env, controller, 150, updates=1500, batch_size=512, dagger=1, value_rounds=2)
-  assert fit["samples"] == 2 * 150 * n and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
+  fit = imitate_controller(runner.alg, env, controller, STEPS, updates=1500, batch_size=512, dagger=1, value_rounds=2)
+  assert fit["samples"] == 2 * STEPS * n and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
   assert fit["value_rmse"] < fit["value_target_std"], fit
   assert torch.allclose(runner.alg.get_policy().distribution.std_param, torch.full((28,), 0.5))
   # the normaliser stays frozen under PPO (train mode) and through a checkpoint
@@ -580,7 +585,7 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   assert int(norm.count) == count0 and torch.equal(norm.mean, mean0)
   norm.until = None
   runner.alg.load(saved, None, True)
-  assert norm.until == count0 == 150 * n + n, (norm.until, count0)  # round 0 and its last state
+  assert norm.until == count0 == STEPS * n + n, (norm.until, count0)  # round 0 and its last state
   runner.alg.eval_mode()
 
   mask, angles = runner.alg.fixed_design
@@ -588,7 +593,7 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   x0 = env.sim.qpos[:, 0].clone()
   actor = runner.alg.actor.eval()
   with torch.no_grad():
-    for _ in range(150):
+    for _ in range(140):  # 5.6 s
       _, _, dones, _ = env.step(actor(env.get_observations()))
       assert not dones.any()
   assert (env.sim.qpos[:, 2] > 12.0).all(), env.sim.qpos[:, 2]

@@ -501,6 +501,57 @@ def test_reproduce_copies_a_primitive_in_place_of_another(tmp_path):
   assert not list((out / "logs").glob("*_primitive_*.log"))  # nothing was trained
 
 
+def test_pipeline_copy_trains_the_others_then_copies(tmp_path, monkeypatch):
+  """train/pipeline.py --copy 2=0 (PRIM_COPY's equivalent): sub-task 2 is not trained; once the
+  others are, sub-task 0's directory is copied in its place (replacing what was there, with no
+  temporary left) and marked copied_from, before the scheduler starts. Bad entries exit with
+  status 2 and the entry in the message, before anything trains."""
+  sys.path.insert(0, os.path.join(ROOT, "train"))
+  import pipeline
+  import primitive as prim_cli
+  import scheduler as sched_cli
+
+  trained, seen = [], {}
+
+  def fake_train_all(args, task, run_dir, subtasks):
+    for i in subtasks:
+      trained.append(i)
+      d = os.path.join(run_dir, f"subtask_{i}")
+      os.makedirs(d)
+      open(os.path.join(d, "model_3.pt"), "wb").write(f"weights {i}".encode())
+      json.dump({"subtask": i}, open(os.path.join(d, "run.json"), "w"))
+    stale = os.path.join(run_dir, "subtask_2")  # left by an earlier run: replaced, not merged
+    os.makedirs(stale)
+    open(os.path.join(stale, "model_9.pt"), "wb").write(b"stale")
+
+  def fake_train_scheduler(args, task, run_dir, out):
+    seen.update({d: sorted(os.listdir(os.path.join(run_dir, d))) for d in os.listdir(run_dir)})
+
+  monkeypatch.setattr(prim_cli, "train_all", fake_train_all)
+  monkeypatch.setattr(sched_cli, "train_scheduler", fake_train_scheduler)
+  assert pipeline.main(["--task", "fly-walk-mount", "--copy", "2=0", "--device", "cpu", "--log-dir", str(tmp_path),
+                        "--run-name", "p"]) == 0
+  rd = tmp_path / "fly-walk-mount" / "p"
+  assert trained == [0, 1]
+  assert seen == {f"subtask_{i}": ["model_3.pt", "run.json"] for i in range(3)}, seen  # the copy is there first
+  assert (rd / "subtask_2" / "model_3.pt").read_bytes() == b"weights 0"
+  assert json.loads((rd / "subtask_2" / "run.json").read_text()) == {"subtask": 0, "copied_from": "subtask_0 (--copy)"}
+  assert json.loads((rd / "subtask_0" / "run.json").read_text()) == {"subtask": 0}
+  assert sorted(p.name for p in rd.iterdir()) == ["subtask_0", "subtask_1", "subtask_2"]
+  from l2r_warp.cli import copy_primitive
+
+  with pytest.raises(FileNotFoundError, match="sub-task 5 cannot be copied to 1"):
+    copy_primitive(str(rd), 1, 5, "x")
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  for flags, msg in ((["--copy", "3=0"], "--copy: fly-walk-mount has sub-tasks 0..2, so '3' is none of them"),
+                     (["--copy", "2=0", "1=2"], "--copy: sub-task 2 is copied from, so it cannot be a copy itself")):
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "fly-walk-mount",
+                          "--log-dir", str(tmp_path / "bad"), *flags], capture_output=True, text=True, env=env,
+                         timeout=120)
+    assert res.returncode == 2 and msg in res.stderr, res.stderr
+  assert not (tmp_path / "bad").exists()
+
+
 def test_detached_rejects_bad_input(tmp_path):
   """scripts/detached.sh (reproduce.sh started detached, then polled): one task per run, a poll
   needs a started run and a whole number of seconds, and a second run in the same directory is

@@ -5,6 +5,7 @@ the paper's comparison (scripts/compare.py: hierarchy vs heuristic vs each primi
 <run>/compare.json and <run>/compare.md.
 
   python train/pipeline.py --task car-leg-stairs --num-envs 4096 --max-iterations 500 --compare
+  python train/pipeline.py --task fly-walk-mount --configuration expert --copy 2=0 --compare
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main(argv=None) -> int:
-  from l2r_warp.cli import add_common, non_negative_float, positive, positive_float, resolve_task
+  from l2r_warp.cli import add_common, copy_primitive, non_negative_float, parse_copies, positive, positive_float, resolve_task
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
@@ -40,6 +41,9 @@ def main(argv=None) -> int:
   p.add_argument("--action-std", type=positive_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--small", action="store_true")
+  p.add_argument("--copy", nargs="+", default=[], metavar="DST=SRC",
+                 help="sub-task DST is not trained: once the primitives are done, SRC's is copied in its place "
+                      "(its run.json says copied_from), e.g. 2=0 for fly-walk-mount's two tunnels")
   p.add_argument("--compare", action="store_true", help="evaluate hierarchy, heuristic and each primitive at the end")
   p.add_argument("--eval-episodes", type=positive, default=64, help="with --compare: worlds (episodes) per seed")
   p.add_argument("--eval-seeds", type=int, nargs="+", default=[0, 1, 2], help="with --compare")
@@ -48,10 +52,17 @@ def main(argv=None) -> int:
   task = resolve_task(p, args)
   args.resume = False
   sched_cli.check_init_args(p, args, prefix="scheduler-")
+  try:
+    copies = parse_copies(args.copy, len(task.subtasks), task.id)
+  except ValueError as err:
+    p.error(str(err))
   import primitive as prim_cli
 
   run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
-  prim_cli.train_all(args, task, run_dir, range(len(task.subtasks)))
+  prim_cli.train_all(args, task, run_dir, [i for i in range(len(task.subtasks)) if i not in copies])
+  for dst, src in sorted(copies.items()):
+    copy_primitive(run_dir, dst, src, f"subtask_{src} (--copy)")
+    print(f"[pipeline] {task.id} sub-task {dst}: not trained, a copy of sub-task {src} (--copy)")
   args.max_iterations = args.scheduler_iterations or args.max_iterations
   args.max_seconds = args.scheduler_max_seconds or args.max_seconds
   sched_cli.train_scheduler(args, task, run_dir, os.path.join(run_dir, "scheduler"))

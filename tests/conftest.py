@@ -6,7 +6,9 @@ os.environ.setdefault("WARP_CACHE_PATH", os.path.join(os.path.dirname(__file__),
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+# scripts/test.sh runs the tests in parallel workers (pytest-xdist): the cores are shared among them
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+torch.set_num_threads(max(1, min(2, (os.cpu_count() or 1) // _workers)))
 
 G = 9.81
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from l2r_warp import make_env
-from l2r_warp.env import quat_yaw
+from l2r_warp.env import ReconfigEnv, quat_yaw
 from tasks import get_task, list_tasks
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -30,6 +30,23 @@ def test_registry():
     make_env("car-leg-stairs", 1, device="cpu", subtask=5)
   with pytest.raises(ValueError, match="num_envs"):
     make_env("car-leg-stairs", 0, device="cpu")
+
+
+def test_the_task_registry_loads_without_the_simulator():
+  """`import tasks` and a task's spec pull in neither MJWarp, Warp nor torch (l2r_warp's names
+  are imported on first use): the command lines check their arguments and PRIM_COPY in well
+  under a second instead of ~6 s, and a task file is read without a simulator."""
+  code = ("import sys; from tasks import get_task; from l2r_warp.cli import parse_copies; "
+          "t = get_task('fly-walk-mount'); print(parse_copies(['2=0'], len(t.subtasks), t.id)); "
+          "print(sorted(m for m in ('mujoco_warp', 'warp', 'torch') if m in sys.modules))")
+  res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=os.path.join(os.path.dirname(__file__), "..")))
+  assert res.returncode == 0 and res.stdout.split("\n")[:2] == ["{2: 0}", "[]"], res.stdout + res.stderr
+  import l2r_warp
+
+  assert l2r_warp.Simulator.__module__ == "l2r_warp.sim" and "Simulator" in l2r_warp.__all__
+  with pytest.raises(AttributeError, match="has no attribute 'nope'"):
+    l2r_warp.nope
 
 
 def test_a_task_file_of_ones_own(tmp_path):
@@ -506,27 +523,30 @@ def test_the_fly_walk_robot_walks_and_hovers_under_scripted_control():
   walk = scripted.run("trot", 3.0)
   assert not walk["crashed"][0] and walk["speed"][0] > 1.2, walk
 
-  env = make_env("fly-walk-mount", 1, device="cpu", subtask=1)
+  # one batch of three drones for 5 s: world 0 hovers; worlds 1 and 2 get the heading test. A 1-s
+  # kick (every rotor command -0.1, which turns the frame) leaves the flight's heading within 0.05
+  # rad of +x 3 s later (world 1; 0.0007 when written); without the hold (kyaw = kyaw_rate = 0,
+  # world 2) nothing turns it back and it is past 0.5 rad (2.16)
+  # from the sub-task's start itself (x 54, heading 0, rotors at phase 0), not the spread of starts
+  # that training uses (SubTask.start_spread / start_yaw / start_joint_spread): from under the
+  # tunnel's roof at x 50 the hover climbs more slowly and is at 1 m after 5 s
+  task = get_task("fly-walk-mount")
+  task = dataclasses.replace(task, subtasks=[*task.subtasks[:1], dataclasses.replace(
+    task.subtasks[1], start_spread=0.0, start_yaw=0.0, start_joint_spread={}), *task.subtasks[2:]])
+  env = ReconfigEnv(task, 3, device="cpu", subtask=1)
   env.set_expert_configuration(1)
+  hubs = [env.sim.lockable.index(f"{h}_hub") for h in scripted.HUBS]
   x0 = env.sim.qpos[0, 0].item()
-  for _ in range(125):
-    _, _, dones, _ = env.step(scripted.flight(env, look=0.0))
+  for k in range(125):
+    act = torch.cat([scripted.flight(env, look=0.0)[:2], scripted.flight(env, look=0.0, kyaw=0.0, kyaw_rate=0.0)[2:]])
+    if 25 <= k < 50:
+      act[1:, hubs] -= 0.1
+    _, _, dones, _ = env.step(act)
     assert not dones.any()
   q, v = env.sim.qpos[0], env.sim.qvel[0]
   tilt = math.acos(min(1.0, 1 - 2 * (q[4] ** 2 + q[5] ** 2).item()))
   assert tilt < 0.05 and abs(v[2].item()) < 0.5 and 3.0 < q[2].item() < 7.0, (tilt, v[2].item(), q[2].item())
   assert abs(q[0].item() - x0) < 0.5
-  # the heading hold: a 1-s kick (every rotor command -0.1, which turns the frame) leaves the
-  # flight's heading within 0.05 rad of +x 3 s later (0.02 when written); without the hold
-  # (kyaw = kyaw_rate = 0) nothing turns it back and it is past 0.5 rad (1.1)
-  env = make_env("fly-walk-mount", 2, device="cpu", subtask=1)
-  env.set_expert_configuration(1)
-  hubs = [env.sim.lockable.index(f"{h}_hub") for h in scripted.HUBS]
-  for k in range(100):
-    act = torch.cat([scripted.flight(env, look=0.0)[:1], scripted.flight(env, look=0.0, kyaw=0.0, kyaw_rate=0.0)[1:]])
-    if 25 <= k < 50:
-      act[:, hubs] -= 0.1
-    _, _, dones, _ = env.step(act)
-    assert not dones.any()
-  yaw = quat_yaw(env.sim.qpos[:, 3:7])
+  yaw = quat_yaw(env.sim.qpos[1:, 3:7])
+  print("heading 3 s after the kick, with and without the hold:", yaw.tolist())
   assert abs(yaw[0].item()) < 0.05 and abs(yaw[1].item()) > 0.5, yaw

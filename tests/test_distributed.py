@@ -36,8 +36,13 @@ def test_two_gloo_ranks_hold_identical_parameters(tmp_path):
   for sub in (0, 1):
     assert (run / f"subtask_{sub}" / "model_1.pt").exists() and (run / f"subtask_{sub}" / "onnx" / "control.onnx").exists()
   assert out.count("[primitive] car-leg-narrow sub-task") == 2  # rank 0's summary only
-  # the scheduler over those primitives, under torchrun as well
-  out = _torchrun("scheduler.py", *common, "--primitives", str(run), "--interval", "3", "--num-steps-per-env", "2")
+  # the whole pipeline under torchrun, with sub-task 1 a copy of sub-task 0 (--copy): rank 0
+  # copies it once, and both ranks then train the scheduler over the two primitives
+  out = _torchrun("pipeline.py", *common, "--copy", "1=0", "--interval", "3", "--num-steps-per-env", "2",
+                  "--log-dir", str(tmp_path), "--run-name", "p")
+  run = tmp_path / "car-leg-narrow" / "p"
+  assert out.count("[primitive] car-leg-narrow sub-task") == 1 and out.count("a copy of sub-task 0 (--copy)") == 1, out[-3000:]
+  assert (run / "subtask_1" / "model_1.pt").read_bytes() == (run / "subtask_0" / "model_1.pt").read_bytes()
   assert "[scheduler] rank 0: parameters identical on 2 ranks" in out and "[scheduler] rank 1: parameters identical" in out
   assert (run / "scheduler" / "model_1.pt").exists()
   assert out.count("[scheduler] car-leg-narrow:") == 1

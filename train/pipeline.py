@@ -60,9 +60,15 @@ def main(argv=None) -> int:
 
   run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
   prim_cli.train_all(args, task, run_dir, [i for i in range(len(task.subtasks)) if i not in copies])
-  for dst, src in sorted(copies.items()):
-    copy_primitive(run_dir, dst, src, f"subtask_{src} (--copy)")
-    print(f"[pipeline] {task.id} sub-task {dst}: not trained, a copy of sub-task {src} (--copy)")
+  if copies:  # under torchrun one rank copies, and the others wait for it before the scheduler loads them
+    if int(os.getenv("RANK", "0")) == 0:
+      for dst, src in sorted(copies.items()):
+        copy_primitive(run_dir, dst, src, f"subtask_{src} (--copy)")
+        print(f"[pipeline] {task.id} sub-task {dst}: not trained, a copy of sub-task {src} (--copy)")
+    import torch
+
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+      torch.distributed.barrier()
   args.max_iterations = args.scheduler_iterations or args.max_iterations
   args.max_seconds = args.scheduler_max_seconds or args.max_seconds
   sched_cli.train_scheduler(args, task, run_dir, os.path.join(run_dir, "scheduler"))

@@ -99,31 +99,22 @@ def parse_copies(entries, n_subtasks: int, task_id: str, what: str = "--copy") -
 
 def copy_primitive(run_dir: str, dst: int, src: int, note: str) -> str:
   """Puts a copy of <run_dir>/subtask_SRC/ in place of subtask_DST/ (replaced if there) and marks
-  its run.json `copied_from: note`. The copy is made beside it and renamed into place, so an
-  interrupted copy leaves no half-written sub-task. Returns the destination."""
+  its run.json `copied_from: note`. The copy is filled beside it and renamed into place
+  (export._atomic_dir), so an interrupted copy leaves no half-written sub-task. Returns the
+  destination."""
   import json
   import os
   import shutil
 
-  from l2r_warp.evaluation import write_json
+  from l2r_warp.export import _atomic_dir
 
   src_dir, dst_dir = (os.path.join(run_dir, f"subtask_{i}") for i in (src, dst))
   if not os.path.isdir(src_dir):
     raise FileNotFoundError(f"sub-task {src} cannot be copied to {dst}: {src_dir} does not exist")
-  tmp = f"{dst_dir}.tmp-{os.getpid()}"
-  shutil.rmtree(tmp, ignore_errors=True)
-  shutil.copytree(src_dir, tmp)
-  run_json = os.path.join(tmp, "run.json")
-  if os.path.exists(run_json):
-    with open(run_json) as f:
-      run = json.load(f)
-    run["copied_from"] = note
-    write_json(run, run_json)
-  if os.path.exists(dst_dir):
-    old = f"{dst_dir}.old-{os.getpid()}"
-    os.replace(dst_dir, old)
-    os.replace(tmp, dst_dir)
-    shutil.rmtree(old)
-  else:
-    os.replace(tmp, dst_dir)
+  run = None
+  if os.path.exists(os.path.join(src_dir, "run.json")):
+    with open(os.path.join(src_dir, "run.json")) as f:
+      run = {**json.load(f), "copied_from": note}
+  with _atomic_dir(dst_dir, run, "run.json", prefix=f".subtask_{dst}-") as tmp:
+    shutil.copytree(src_dir, tmp, dirs_exist_ok=True)
   return dst_dir

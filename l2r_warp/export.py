@@ -79,16 +79,17 @@ def _onnx(module: nn.Module, inputs: tuple, path: str, input_names, output_names
 
 
 @contextlib.contextmanager
-def _atomic_dir(out_dir: str, meta: dict, meta_name: str):
-  """Yields a temporary directory to fill; on success writes meta_name and renames it to
-  out_dir (replacing it), on failure removes it: all files or none."""
+def _atomic_dir(out_dir: str, meta: dict | None, meta_name: str, prefix: str = ".export-"):
+  """Yields a temporary directory to fill; on success writes meta_name (unless meta is None) and
+  renames it to out_dir (replacing it), on failure removes it: all files or none."""
   parent = os.path.dirname(os.path.abspath(out_dir)) or "."
   os.makedirs(parent, exist_ok=True)
-  tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
+  tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
   try:
     yield tmp
-    with open(os.path.join(tmp, meta_name), "w") as f:
-      json.dump(meta, f, indent=2)
+    if meta is not None:
+      with open(os.path.join(tmp, meta_name), "w") as f:
+        json.dump(meta, f, indent=2)
     if os.path.exists(out_dir):
       shutil.rmtree(out_dir)
     os.replace(tmp, out_dir)

@@ -124,6 +124,15 @@ def with_joint_angles(task: "TaskSpec", mode: str) -> "TaskSpec":
   return task if task.obs.joint_angles == mode else dataclasses.replace(task, obs=dataclasses.replace(task.obs, joint_angles=mode))
 
 
+def without_start_spreads(task: "TaskSpec", subtask: int, **fields) -> "TaskSpec":
+  """`task` with sub-task `subtask`'s episodes all starting at its own start: no start_spread,
+  start_yaw or start_joint_spread (the spreads that training uses); `fields` replace more of that
+  sub-task's fields (e.g. x)."""
+  subs = list(task.subtasks)
+  subs[subtask] = dataclasses.replace(subs[subtask], start_spread=0.0, start_yaw=0.0, start_joint_spread={}, **fields)
+  return dataclasses.replace(task, subtasks=subs)
+
+
 @dataclasses.dataclass(frozen=True)
 class Configuration:
   """A configuration by joint name: locked joints and their angles; others are free."""

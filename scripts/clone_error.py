@@ -47,7 +47,7 @@ def clone_error(task, subtask: int, checkpoint: str, controller: str, x: float |
   from l2r_warp.primitive import load_controller
   from l2r_warp.runner import checkpoint_infos
   from l2r_warp.scheduler import load_primitive
-  from l2r_warp.task import with_joint_angles
+  from l2r_warp.task import with_joint_angles, without_start_spreads
 
   if not 0 <= subtask < len(task.subtasks):
     raise ValueError(f"subtask must be in [0, {len(task.subtasks)}), got {subtask}")
@@ -57,11 +57,8 @@ def clone_error(task, subtask: int, checkpoint: str, controller: str, x: float |
     raise ValueError(f"joint offsets name unknown joints {bad}; lockable joints are {sorted(task.robot.lockable)}")
   fn = load_controller(controller)
   infos = checkpoint_infos(checkpoint)
-  subs = list(task.subtasks)  # one start for every world: no spreads
-  subs[subtask] = dataclasses.replace(subs[subtask], start_spread=0.0, start_yaw=0.0, start_joint_spread={},
-                                      **({"x": float(x)} if x is not None else {}))
-  task = dataclasses.replace(with_joint_angles(task, checkpoint_joint_angles(infos)), subtasks=subs, start_y=0.0,
-                             start_yaw=0.0)
+  task = without_start_spreads(task, subtask, **({"x": float(x)} if x is not None else {}))  # one start for every world
+  task = dataclasses.replace(with_joint_angles(task, checkpoint_joint_angles(infos)), start_y=0.0, start_yaw=0.0)
   env = ReconfigEnv(task, worlds, device=device, subtask=subtask)
   prim = load_primitive(checkpoint, env, subtask)
   sim, dev = env.sim, env.sim.torch_device

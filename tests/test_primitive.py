@@ -526,10 +526,11 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   from l2r_warp.env import ReconfigEnv, make_env, quat_yaw
   from l2r_warp.primitive import imitate_controller, load_controller
   from l2r_warp.runner import PrimitiveRunner, primitive_train_cfg, set_learning_rate
+  from l2r_warp.task import without_start_spreads
   from tasks import get_task
 
   STEPS = 120  # control steps (4.8 s) of each warm-start round. The scripted flight spins up for ~20
-  # steps, is above 12 m by step 75 and 5 m forward by step ~108, 8 m by step 140
+  # steps, is above 12 m by step 75 and 5 m forward by step ~108, 9 m by step 140
   torch.manual_seed(0)  # the clone's samples and PPO's noise do not depend on the tests run before
   task = get_task("fly-walk-mount")
   n = 8
@@ -558,8 +559,7 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   # the clone from x 54, heading 0, rotors at phase 0 (the flight from under the tunnel's roof is
   # slower to climb: RESULTS.md; with the turned starts and phases as well, 2,400 samples left one
   # world of 8 crashing: the 16-world, 14,400-sample clone of RESULTS.md session 18 has them)
-  task = dataclasses.replace(task, subtasks=[*task.subtasks[:1], dataclasses.replace(
-    task.subtasks[1], start_spread=0.0, start_yaw=0.0, start_joint_spread={}), *task.subtasks[2:]])
+  task = without_start_spreads(task, 1)
   env = ReconfigEnv(task, n, device="cpu", subtask=1)
   # 12 rollout steps per PPO iteration, not 24: the two iterations below compare schedules, and the
   # env steps are most of this test's time on the CPU

@@ -13,6 +13,7 @@ import torch
 
 from l2r_warp import make_env
 from l2r_warp.env import ReconfigEnv, quat_yaw
+from l2r_warp.task import without_start_spreads
 from tasks import get_task, list_tasks
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -523,17 +524,13 @@ def test_the_fly_walk_robot_walks_and_hovers_under_scripted_control():
   walk = scripted.run("trot", 3.0)
   assert not walk["crashed"][0] and walk["speed"][0] > 1.2, walk
 
-  # one batch of three drones for 5 s: world 0 hovers; worlds 1 and 2 get the heading test. A 1-s
-  # kick (every rotor command -0.1, which turns the frame) leaves the flight's heading within 0.05
-  # rad of +x 3 s later (world 1; 0.0007 when written); without the hold (kyaw = kyaw_rate = 0,
-  # world 2) nothing turns it back and it is past 0.5 rad (2.16)
-  # from the sub-task's start itself (x 54, heading 0, rotors at phase 0), not the spread of starts
-  # that training uses (SubTask.start_spread / start_yaw / start_joint_spread): from under the
-  # tunnel's roof at x 50 the hover climbs more slowly and is at 1 m after 5 s
-  task = get_task("fly-walk-mount")
-  task = dataclasses.replace(task, subtasks=[*task.subtasks[:1], dataclasses.replace(
-    task.subtasks[1], start_spread=0.0, start_yaw=0.0, start_joint_spread={}), *task.subtasks[2:]])
-  env = ReconfigEnv(task, 3, device="cpu", subtask=1)
+  # one batch of three drones for 5 s, all from the sub-task's own start (x 54, heading 0, rotors
+  # at phase 0), not the spread of starts that training uses: from under the tunnel's roof at x 50
+  # the hover climbs more slowly and is at 1 m after 5 s. World 0 hovers; worlds 1 and 2 get the
+  # heading test. A 1-s kick (every rotor command -0.1, which turns the frame) leaves the flight's
+  # heading within 0.05 rad of +x 3 s later (world 1; 0.0007 when written); without the hold
+  # (kyaw = kyaw_rate = 0, world 2) nothing turns it back and it is past 0.5 rad (2.16)
+  env = ReconfigEnv(without_start_spreads(get_task("fly-walk-mount"), 1), 3, device="cpu", subtask=1)
   env.set_expert_configuration(1)
   hubs = [env.sim.lockable.index(f"{h}_hub") for h in scripted.HUBS]
   x0 = env.sim.qpos[0, 0].item()

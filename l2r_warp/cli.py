@@ -4,6 +4,32 @@
 from __future__ import annotations
 
 import argparse
+import glob
+import os
+import re
+
+
+def latest_checkpoint(run_dir: str) -> str | None:
+  """The run directory's model_<it>.pt with the highest <it> (None if it has none): the checkpoint
+  that evaluation, export, the scheduler and --resume load."""
+  found = []
+  for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
+    m = re.match(r"model_(\d+)\.pt$", os.path.basename(p))
+    if m:
+      found.append((int(m.group(1)), p))
+  return max(found)[1] if found else None
+
+
+def refuse_earlier_checkpoints(p: argparse.ArgumentParser, dirs) -> None:
+  """parser.error if one of `dirs`, where a new training (not --resume) is about to write, already
+  holds an earlier training's checkpoints: the highest model_<it>.pt is the one everything loads,
+  and an earlier run's model_100.pt would win over the new run's model_50.pt."""
+  for d in dirs:
+    last = latest_checkpoint(d)
+    if last is not None:
+      p.error(f"{d} already holds {os.path.basename(last)} of an earlier training; a new training there would leave "
+              "that the latest checkpoint, which evaluation, export and the scheduler load. Pass --resume to continue "
+              "it, another --run-name, or remove the directory")
 
 
 def positive(v: str) -> int:

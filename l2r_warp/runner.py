@@ -4,10 +4,8 @@ checkpoints, resume and ONNX export, and the default training configuration (Tab
 
 from __future__ import annotations
 
-import glob
 import json
 import os
-import re
 import shlex
 import sys
 import time
@@ -15,6 +13,7 @@ import time
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from l2r_warp.cli import latest_checkpoint  # noqa: F401 (also l2r_warp.runner's, as before)
 from l2r_warp.evaluation import write_json
 from l2r_warp.task import TaskSpec
 
@@ -89,15 +88,6 @@ def check_ranks_agree(runner: "AtomicRunner", what: str) -> None:
   print(f"[{what}] rank {rank}: parameters {'identical' if agree else 'DIFFER'} on {runner.gpu_world_size} ranks")
   if not agree:
     raise SystemExit(f"rank {rank}: parameters differ across ranks after training")
-
-
-def latest_checkpoint(run_dir: str) -> str | None:
-  found = []
-  for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
-    m = re.match(r"model_(\d+)\.pt$", os.path.basename(p))
-    if m:
-      found.append((int(m.group(1)), p))
-  return max(found)[1] if found else None
 
 
 def checkpoint_infos(path: str) -> dict:

@@ -14,7 +14,7 @@
 # Settings (environment): RES (working directory, default /tmp/l2r-detached: reproduce.sh's
 # OUT_DIR), COLLECT (where poll copies the results, default $OUT if set, else $RES/collect),
 # WCACHE_TAR (a .tar.xz of a Warp kernel cache, unpacked into $WARP_CACHE_PATH before anything
-# compiles, when the file exists), SEED_RUN (a run directory with subtask_<i>/ checkpoints copied
+# compiles, when the file exists), SEED_RUN (a run directory whose subtask_<i>/ checkpoints, not its scheduler/, are copied
 # into the pipeline first, e.g. for PRIM_ITERATIONS="0 -" with --resume), DIAG_SUBTASK (a sub-task
 # index: that primitive is also evaluated from its own segment's start, e.g. 1 for the stairs
 # walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
@@ -55,7 +55,9 @@ if [[ "$verb" == run ]]; then
   # CUDA binaries already cached: poll reports how many this machine had to compile on top
   [[ -n "${WARP_CACHE_PATH:-}" ]] && cuda_binaries > "$RES/cache_before"
   if [[ -n "${SEED_RUN:-}" ]]; then
-    mkdir -p "$RES/runs/${tasks[0]}/pipeline" && cp -r "$SEED_RUN"/. "$RES/runs/${tasks[0]}/pipeline/"
+    # its primitives only: a scheduler/ beside the new scheduler's checkpoints would be the latest one
+    ls -d "$SEED_RUN"/subtask_* > /dev/null 2>&1 || { echo "[detached] SEED_RUN $SEED_RUN has no subtask_<i>/" >&2; exit 2; }
+    mkdir -p "$RES/runs/${tasks[0]}/pipeline" && cp -a "$SEED_RUN"/subtask_* "$RES/runs/${tasks[0]}/pipeline/"
   fi
   date +%s > "$RES/STARTED"
   export TASKS="${tasks[0]}" OUT_DIR="$RES" BENCH=${BENCH:-0} PYTHONUNBUFFERED=1

@@ -27,6 +27,8 @@
 # PRIM_COPY ("DST=SRC ...", e.g. "2=0"): sub-task DST is not trained; once the primitives are done, SRC's
 # run directory is copied in its place and its run.json says copied_from (e.g. a walker that walks both
 # tunnels of fly-walk-mount, whose terrain profiles are the same).
+# In a reused OUT_DIR, a primitive or scheduler trained anew (no --resume in its flags) first moves the
+# earlier training's directory aside to DIR.before-<time>: the trainers refuse to write beside checkpoints.
 set -euo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 read -r -a PRIM_ITERS <<< "${PRIM_ITERATIONS:-}"
@@ -108,6 +110,15 @@ if [[ -n "$BUDGET_SECONDS" ]]; then  # a fixed lease: the primitives get what th
   echo "[reproduce] primitives get $PRIM_SECONDS s of BUDGET_SECONDS=$BUDGET_SECONDS"
 fi
 common=(--num-envs "$NUM_ENVS" --log-dir "$OUT_DIR/runs" --run-name pipeline $EXTRA)
+# set_aside DIR FLAGS: a training anew (FLAGS without --resume) in a reused OUT_DIR moves DIR's earlier
+# checkpoints aside to DIR.before-<time>, which the trainers would otherwise refuse (the earlier
+# run's highest model_<it>.pt would stay the latest checkpoint beside the new run's)
+set_aside() {
+  if [[ " $2 " != *" --resume "* ]] && compgen -G "$1/model_*.pt" > /dev/null; then
+    local old="$1.before-$(date +%Y%m%d-%H%M%S)"
+    mv "$1" "$old" && echo "[reproduce] $1: an earlier training's checkpoints, moved aside to $old (--resume continues one instead)"
+  fi
+}
 pids=()
 for t in $TASKS; do
   for ((i = 0; i < NSUB[$t]; i++)); do
@@ -116,6 +127,7 @@ for t in $TASKS; do
     [[ "$its" == 0 ]] && { echo "[reproduce] $t sub-task $i: not trained (PRIM_ITERATIONS), its checkpoint is kept"; continue; }
     [[ "$its" == "-" ]] && its=$MAX_ITERATIONS
     own="PRIM_EXTRA_$i"
+    set_aside "$OUT_DIR/runs/$t/pipeline/subtask_$i" "$EXTRA $PRIM_EXTRA ${!own:-}"
     python train/primitive.py --task "$t" --subtask "$i" --max-iterations "$its" \
       --max-seconds "$PRIM_SECONDS" --save-interval "$PRIM_SAVE_INTERVAL" "${common[@]}" $PRIM_EXTRA ${!own:-} \
       > "$OUT_DIR/logs/${t}_primitive_$i.log" 2>&1 &
@@ -140,6 +152,7 @@ fi
 
 pids=()
 for t in $TASKS; do
+  set_aside "$OUT_DIR/runs/$t/pipeline/scheduler" "$EXTRA $SCHED_EXTRA"
   python train/scheduler.py --task "$t" --primitives "$OUT_DIR/runs/$t/pipeline" --max-iterations "$MAX_ITERATIONS" \
     --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" $SCHED_EXTRA > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &
   pids+=($!)

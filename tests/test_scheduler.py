@@ -631,3 +631,36 @@ def test_side_by_side_rejects_bad_input(tmp_path):
                        timeout=60)
   assert res.returncode == 2 and f"{ab} already holds a comparison" in res.stderr, res.stderr
   assert not (ab / "logs").exists()
+
+
+def test_a_new_training_refuses_a_directory_with_earlier_checkpoints(tmp_path):
+  """train/primitive.py, train/scheduler.py and train/pipeline.py without --resume refuse a directory
+  where an earlier training left checkpoints, before anything trains: its model_7.pt would stay the
+  latest checkpoint (which evaluation, export and the scheduler load) beside a new model_5.pt. The
+  old file is left as it was, and nothing is written beside it. detached.sh's SEED_RUN copies only
+  the primitives for that reason (a seeded scheduler/ would win over the new one), and it refuses a
+  SEED_RUN without any."""
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  cases = [
+    ("primitive.py", ["--task", "car-leg-narrow", "--log-dir", str(tmp_path), "--run-name", "r", "--subtask", "1"],
+     tmp_path / "car-leg-narrow" / "r" / "subtask_1"),
+    ("scheduler.py", ["--task", "car-leg-narrow", "--primitives", str(tmp_path / "prims")], tmp_path / "prims" / "scheduler"),
+    ("pipeline.py", ["--task", "car-leg-narrow", "--log-dir", str(tmp_path), "--run-name", "p"],
+     tmp_path / "car-leg-narrow" / "p" / "scheduler"),
+  ]
+  for script, args, d in cases:
+    d.mkdir(parents=True)
+    (d / "model_7.pt").write_bytes(b"earlier")
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "train", script), *args], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert res.returncode == 2 and f"{d} already holds model_7.pt of an earlier training" in res.stderr, (script, res.stderr)
+    assert "Pass --resume to continue it" in res.stderr
+    assert sorted(p.name for p in d.iterdir()) == ["model_7.pt"] and (d / "model_7.pt").read_bytes() == b"earlier"
+
+  seed = tmp_path / "seed"
+  (seed / "scheduler").mkdir(parents=True)
+  res = subprocess.run(["bash", os.path.join(ROOT, "scripts", "detached.sh"), "run"], capture_output=True, text=True,
+                       env=dict(os.environ, RES=str(tmp_path / "res"), TASKS="fly-walk-mount", SEED_RUN=str(seed)),
+                       timeout=60)
+  assert res.returncode == 2 and f"SEED_RUN {seed} has no subtask_<i>/" in res.stderr, res.stderr
+  assert not (tmp_path / "res" / "STARTED").exists()

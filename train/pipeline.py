@@ -20,7 +20,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main(argv=None) -> int:
-  from l2r_warp.cli import add_common, copy_primitive, non_negative_float, parse_copies, positive, positive_float, resolve_task
+  from l2r_warp.cli import (add_common, copy_primitive, non_negative_float, parse_copies, positive, positive_float,
+                            refuse_earlier_checkpoints, resolve_task)
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
@@ -59,7 +60,10 @@ def main(argv=None) -> int:
   import primitive as prim_cli
 
   run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
-  prim_cli.train_all(args, task, run_dir, [i for i in range(len(task.subtasks)) if i not in copies])
+  trained = [i for i in range(len(task.subtasks)) if i not in copies]
+  # before anything trains: the scheduler's directory too (a copy's destination is replaced anyway)
+  refuse_earlier_checkpoints(p, [os.path.join(run_dir, d) for d in [*(f"subtask_{i}" for i in trained), "scheduler"]])
+  prim_cli.train_all(args, task, run_dir, trained)
   if copies:  # under torchrun one rank copies, and the others wait for it before the scheduler loads them
     if int(os.getenv("RANK", "0")) == 0:
       for dst, src in sorted(copies.items()):

@@ -182,7 +182,7 @@ def train_one(args, task, subtask: int, run_dir: str):
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
-  from l2r_warp.cli import resolve_task
+  from l2r_warp.cli import refuse_earlier_checkpoints, resolve_task
 
   task = resolve_task(parser, args)
   K = len(task.subtasks)
@@ -195,9 +195,12 @@ def main(argv=None) -> int:
   check_init_flags(parser, args)
   run_name = args.run_name or time.strftime("%Y%m%d-%H%M%S")
   run_dir = os.path.join(args.log_dir, task.id, run_name)
+  subtasks = range(K) if args.all_subtasks else [args.subtask or 0]
+  if not args.resume:
+    refuse_earlier_checkpoints(parser, [os.path.join(run_dir, f"subtask_{i}") for i in subtasks])
   if args.gpus:
     return train_parallel(args, task, run_name, argv if argv is not None else sys.argv[1:])
-  train_all(args, task, run_dir, range(K) if args.all_subtasks else [args.subtask or 0])
+  train_all(args, task, run_dir, subtasks)
   return 0
 
 

@@ -102,7 +102,7 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
-  from l2r_warp.cli import resolve_task
+  from l2r_warp.cli import refuse_earlier_checkpoints, resolve_task
 
   task = resolve_task(parser, args)
   check_init_args(parser, args)
@@ -110,6 +110,8 @@ def main(argv=None) -> int:
     parser.error(f"--primitives {args.primitives!r} is not a directory")
   out = os.path.join(args.log_dir, task.id, args.run_name, "scheduler") if args.run_name else os.path.join(
     args.primitives, "scheduler")
+  if not args.resume:
+    refuse_earlier_checkpoints(parser, [out])
   train_scheduler(args, task, args.primitives, out)
   return 0
 

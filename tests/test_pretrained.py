@@ -63,4 +63,4 @@ def test_pretrained_fly_walk_mount_hierarchy_walks_the_tunnel_and_exports(tmp_pa
     np_obs = {k: v.numpy() for k, v in env_obs.items()}
     for k, prim in enumerate(senv.primitives):
       ref = ControlHead(prim.actor)(env_obs["state"], env_obs["task"], env_obs["design"]).numpy()
-      np.testing.assert_allclose(h.control(np.array([k, k]), np_obs), ref, rtol=1e-5, atol=1e-4)  # raw means, |a| up to ~200
+      np.testing.assert_allclose(h.control(np.array([k, k]), np_obs), ref, rtol=1e-5, atol=1e-4)  # locked joints' outputs reach ~200 (masked)

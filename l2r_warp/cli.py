@@ -129,7 +129,6 @@ def copy_primitive(run_dir: str, dst: int, src: int, note: str) -> str:
   (export._atomic_dir), so an interrupted copy leaves no half-written sub-task. Returns the
   destination."""
   import json
-  import os
   import shutil
 
   from l2r_warp.export import _atomic_dir

@@ -57,6 +57,7 @@ EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 PRIM_SAVE_INTERVAL=${PRIM_SAVE_INTERVAL:-100}
 [[ "$PRIM_SAVE_INTERVAL" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_SAVE_INTERVAL must be a positive integer, got '$PRIM_SAVE_INTERVAL'" >&2; exit 2; }
+has_checkpoint() { compgen -G "$1/model_*.pt" > /dev/null; }  # has_checkpoint DIR: DIR holds a model_*.pt
 declare -A COPY_OF  # PRIM_COPY: DST -> SRC, checked by l2r_warp.cli.parse_copies (as train/pipeline.py --copy)
 declare -A NSUB  # sub-tasks per task, read once
 for t in $TASKS; do  # a sub-task that is not trained (PRIM_ITERATIONS entry 0) needs its checkpoint now, not after the benches
@@ -74,7 +75,7 @@ print(n, *(f'{d}={s}' for d, s in copies.items()))" "$t" "${PRIM_COPY:-}") || ex
   for c in "${plan[@]:1}"; do COPY_OF[${c%=*}]=${c#*=}; done
   for ((i = 0; i < NSUB[$t]; i++)); do
     [[ -n "${COPY_OF[$i]:-}" ]] && continue  # a copy needs no checkpoint of its own
-    if [[ "${PRIM_ITERS[$i]:--}" == 0 ]] && ! ls "$OUT_DIR/runs/$t/pipeline/subtask_$i"/model_*.pt > /dev/null 2>&1; then
+    if [[ "${PRIM_ITERS[$i]:--}" == 0 ]] && ! has_checkpoint "$OUT_DIR/runs/$t/pipeline/subtask_$i"; then
       echo "[reproduce] PRIM_ITERATIONS entry $i is 0 (not trained) but $OUT_DIR/runs/$t/pipeline/subtask_$i/ has no model_*.pt checkpoint" >&2
       exit 2
     fi
@@ -114,7 +115,7 @@ common=(--num-envs "$NUM_ENVS" --log-dir "$OUT_DIR/runs" --run-name pipeline $EX
 # checkpoints aside to DIR.before-<time>, which the trainers would otherwise refuse (the earlier
 # run's highest model_<it>.pt would stay the latest checkpoint beside the new run's)
 set_aside() {
-  if [[ " $2 " != *" --resume "* ]] && compgen -G "$1/model_*.pt" > /dev/null; then
+  if [[ " $2 " != *" --resume "* ]] && has_checkpoint "$1"; then
     local old="$1.before-$(date +%Y%m%d-%H%M%S)"
     mv "$1" "$old" && echo "[reproduce] $1: an earlier training's checkpoints, moved aside to $old (--resume continues one instead)"
   fi

@@ -67,9 +67,16 @@ LEGGED_WALKER = Configuration("legged-walker", {**WALKER.locks, **{f"{l}_wheel":
 FOLDED = Configuration("folded-car", _locks(pitch=0.0, roll=deg(-75), knee=deg(75), steer=0.0))
 
 # the stairs primitive trains on stairs whose rise grows per world from flat (0.4 m at scale 1):
-# a world's next episode is steeper once its robot gets 8 m up (from 2 m before the first riser:
-# 12 steps), flatter when it stays within 3 m of its start (not past the second riser)
+# a world's next episode is steeper once its robot gets 8 m up (12-15 steps from its start),
+# flatter when it stays within 3 m of its start
 STAIRS_CURRICULUM = TerrainCurriculum(promote=8.0, demote=3.0, start=0.5, step=0.1)
+
+# where the stairs primitive starts: at rest, anywhere from its front tires against the first riser
+# (x 99.3) back to 1.8 m before that (x 97.5). The car hands over against the riser: driven at full
+# power it reaches x 99.45 at ~16 m/s and flips, and the trained car stops there (S 0.5263). Until
+# session 23 the climber started only at x 98 (offset -2), 1.3 m of run-up it never has after the
+# car, and the heuristic that switched to it at the riser ended there (RESULTS.md, session 13).
+STAIRS_OFFSET, STAIRS_SPREAD = -0.7, 1.8
 
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
 
@@ -77,7 +84,8 @@ STAIRS = TaskSpec(
   id="car-leg-stairs",
   robot=robot(),
   map=Map([Plane(100.0), Stairs(0.5, 0.4, 30), Plane(60.0), Stairs(0.5, 0.4, 28)], x_start=0.0, x_end=260.0),
-  subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=-2.0, curriculum=STAIRS_CURRICULUM)],
+  subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=STAIRS_OFFSET,
+                                                           start_spread=STAIRS_SPREAD, curriculum=STAIRS_CURRICULUM)],
   horizon=28.0,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),

@@ -216,6 +216,51 @@ def test_car_configuration_drives_forward():
   assert env.sim.qpos[0, 0].item() - x0 > 5.0
 
 
+def test_stairs_primitive_starts_where_the_car_hands_over():
+  """Car-leg-stairs: the car, driven at full power from rest 2.5 m before the first riser
+  (x 100), hits it at ~6 m/s and is stopped with its front tires against the riser's face, at
+  x 99.25-99.45 (its front tire reaches 0.5 + 0.2 m ahead of x; pushed on, it wheelies up the
+  face and flips back, so the trained car stops there, at x 99.47). The stair climber's
+  episodes start at rest from there back over 1.8 m: x in [97.5, 99.3], spread over the whole
+  range, and the front-most start sits against the riser without penetrating it (at rest with no
+  command it stays within 1 cm and below 0.05 m/s; a start 0.2 m further on is kicked back by
+  the contact)."""
+  from tasks.car_leg import CAR, STAIRS_OFFSET, STAIRS_SPREAD
+
+  task = get_task("car-leg-stairs")
+  front_x = 100.0 + STAIRS_OFFSET
+  env = make_env(task, 64, device="cpu", subtask=1, seed=1)
+  env.reset()
+  x = env.sim.qpos[:, 0]
+  assert x.min().item() >= front_x - STAIRS_SPREAD - 1e-4 and x.max().item() <= front_x + 1e-4
+  assert x.min().item() < front_x - STAIRS_SPREAD + 0.2 and x.max().item() > front_x - 0.2
+
+  front = make_env(without_start_spreads(dataclasses.replace(task, start_yaw=0.0), 1), 1, device="cpu", subtask=1)
+  front.reset()
+  front.set_expert_configuration(1)
+  assert front.sim.qpos[0, 0].item() == pytest.approx(front_x, abs=1e-4)
+  for _ in range(5):
+    front.step(torch.zeros(1, front.num_actions))
+  assert abs(front.sim.qpos[0, 0].item() - front_x) < 0.01 and abs(front.sim.qvel[0, 0].item()) < 0.05
+
+  subs = list(task.subtasks)
+  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=-2.5, start_spread=0.0, curriculum=None)
+  car = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
+  car.reset()
+  car.set_expert_configuration(1)
+  a = torch.tensor([[1.0 if n.endswith("_wheel") else 0.0 for n in car.sim.lockable]])
+  fastest = 0.0
+  for _ in range(20):
+    car.step(a)
+    vx = car.sim.qvel[0, 0].item()
+    fastest = max(fastest, vx)
+    if fastest > 3.0 and vx < 1.0:  # the riser's blow
+      break
+  assert fastest > 3.0 and vx < 1.0
+  assert 99.25 <= car.sim.qpos[0, 0].item() <= 99.45
+  assert 99.25 <= front_x <= car.sim.qpos[0, 0].item() + 0.05
+
+
 def test_legged_configuration_stands():
   """Car-leg's locked-leg walker (the example task file's: wheels locked, legs rolled 30 deg
   down) stands: its locked legs lift the base above the height it starts at (tires on the

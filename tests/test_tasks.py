@@ -343,7 +343,8 @@ def test_terrain_curriculum_scales_the_relief_in_physics_and_observation():
   _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
   assert dones.tolist() == [1, 0] and extras["time_outs"].tolist() == [True, False]
   assert env.terrain_scale.tolist() == pytest.approx([0.25 + c.step, 1.0])
-  assert sim.qpos[0, 0].item() == pytest.approx(x_stairs - 2.0, abs=1e-4)
+  st = env.task.subtasks[1]  # its starts: x_stairs + offset - U(0, start_spread)
+  assert x_stairs + st.offset - st.start_spread - 1e-4 <= sim.qpos[0, 0].item() <= x_stairs + st.offset + 1e-4
   env.terrain_scale[0] = 0.25
   # levels: >= promote metres raise the scale by one step, < demote lower it; clamped to [min_scale, 1]
   env.start_x.copy_(sim.qpos[:, 0])

@@ -20,7 +20,8 @@
 # walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
 # that ends before the run also packs the latest checkpoints so far, partial_<dir>.tgz, with the logs and
 # the results finished so far in partial_small.tgz, and prints those results), and every
-# setting of scripts/reproduce.sh (TASKS names one task here; STOP_AFTER=primitives).
+# setting of scripts/reproduce.sh (TASKS names one task here; STOP_AFTER=primitives; SCHED_SECONDS=0: the
+# primitives and their comparison with the heuristic, no scheduler; neither exports a hierarchy).
 set -uo pipefail
 cd "$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RES=${RES:-/tmp/l2r-detached}
@@ -69,7 +70,7 @@ if [[ "$verb" == run ]]; then
         --start-subtask "$DIAG_SUBTASK" --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0 1 2} --json "$run/diag_subtask_$DIAG_SUBTASK.json" \
         > "$OUT_DIR/logs/diag.log" 2>&1 || echo "[detached] the diagnostic evaluation failed"
     fi
-    if [[ $rc == 0 && "${EXPORT:-1}" == 1 && "${STOP_AFTER:-}" != primitives ]]; then
+    if [[ $rc == 0 && "${EXPORT:-1}" == 1 && "${STOP_AFTER:-}" != primitives && "${SCHED_SECONDS:-}" != 0 ]]; then
       python scripts/export_onnx.py --task "$t" --run "$run" --hierarchy > "$OUT_DIR/logs/export.log" 2>&1 || rc=3
     fi
     python scripts/compact_checkpoint.py "$run" "$OUT_DIR/compact" > "$OUT_DIR/logs/compact.log" 2>&1

@@ -22,7 +22,9 @@
 # becomes what is left after the benches minus SCHED_SECONDS and EVAL_RESERVE, default 300), OUT_DIR
 # (results/<timestamp>). Logs: $OUT_DIR/logs/; summaries: $OUT_DIR/bench_tasks.jsonl and
 # $OUT_DIR/runs/<task>/pipeline/compare.{json,md}, all of them in $OUT_DIR/RESULTS.md; $OUT_DIR/DONE once finished.
-# STOP_AFTER=primitives ends the run after the primitives (no scheduler, no comparison). COMPARE_EXTRA: more
+# STOP_AFTER=primitives ends the run after the primitives (no scheduler, no comparison). SCHED_SECONDS=0
+# trains no scheduler but still compares: the heuristic and each primitive (a lease too short for the
+# scheduler still says whether the heuristic over these primitives beats the best one). COMPARE_EXTRA: more
 # flags for scripts/compare.py (e.g. "--lookaheads 5": the heuristic at a 5-m lookahead as well).
 # PRIM_COPY ("DST=SRC ...", e.g. "2=0"): sub-task DST is not trained; once the primitives are done, SRC's
 # run directory is copied in its place and its run.json says copied_from (e.g. a walker that walks both
@@ -56,6 +58,7 @@ BUDGET_SECONDS=${BUDGET_SECONDS:-}
 EVAL_RESERVE=${EVAL_RESERVE:-300}
 OUT_DIR=${OUT_DIR:-results/$(date +%Y%m%d-%H%M%S)}
 PRIM_SAVE_INTERVAL=${PRIM_SAVE_INTERVAL:-100}
+[[ "$SCHED_SECONDS" =~ ^(0|[1-9][0-9]*)$ ]] || { echo "[reproduce] SCHED_SECONDS must be an integer >= 0 (0: no scheduler), got '$SCHED_SECONDS'" >&2; exit 2; }
 [[ "$PRIM_SAVE_INTERVAL" =~ ^[1-9][0-9]*$ ]] || { echo "[reproduce] PRIM_SAVE_INTERVAL must be a positive integer, got '$PRIM_SAVE_INTERVAL'" >&2; exit 2; }
 has_checkpoint() { compgen -G "$1/model_*.pt" > /dev/null; }  # has_checkpoint DIR: DIR holds a model_*.pt
 declare -A COPY_OF  # PRIM_COPY: DST -> SRC, checked by l2r_warp.cli.parse_copies (as train/pipeline.py --copy)
@@ -152,7 +155,9 @@ if [[ "${STOP_AFTER:-}" == primitives ]]; then
 fi
 
 pids=()
+((SCHED_SECONDS == 0)) && echo "[reproduce] SCHED_SECONDS=0: no scheduler; the comparison has the heuristic and the primitives"
 for t in $TASKS; do
+  ((SCHED_SECONDS == 0)) && break
   set_aside "$OUT_DIR/runs/$t/pipeline/scheduler" "$EXTRA $SCHED_EXTRA"
   python train/scheduler.py --task "$t" --primitives "$OUT_DIR/runs/$t/pipeline" --max-iterations "$MAX_ITERATIONS" \
     --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" $SCHED_EXTRA > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &

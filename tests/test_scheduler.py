@@ -501,6 +501,34 @@ def test_reproduce_copies_a_primitive_in_place_of_another(tmp_path):
   assert not list((out / "logs").glob("*_primitive_*.log"))  # nothing was trained
 
 
+def test_reproduce_without_a_scheduler_still_compares(tmp_path):
+  """SCHED_SECONDS=0: no scheduler is trained, but the comparison runs over the primitives in the
+  run directory (here the committed fly-walk-mount ones, none trained again): the task's heuristic
+  and each primitive, and no hierarchy row. A negative or fractional SCHED_SECONDS is refused."""
+  import shutil
+
+  out = tmp_path / "out"
+  run = out / "runs" / "fly-walk-mount" / "pipeline"
+  run.mkdir(parents=True)
+  for d in ("subtask_0", "subtask_1", "subtask_2"):  # subtask_2 is a link to subtask_0
+    shutil.copytree(os.path.join(ROOT, "pretrained", "fly-walk-mount", d), run / d, symlinks=True)
+  env = dict(os.environ, PYTHONPATH=os.path.abspath(ROOT), PATH=os.path.dirname(sys.executable) + os.pathsep
+             + os.environ.get("PATH", ""), TASKS="fly-walk-mount", BENCH="0", OUT_DIR=str(out))
+  script = os.path.join(ROOT, "scripts", "reproduce.sh")
+  for bad in ("-1", "1.5"):
+    res = subprocess.run(["bash", script], capture_output=True, text=True, env={**env, "SCHED_SECONDS": bad}, timeout=300)
+    assert res.returncode == 2 and f"SCHED_SECONDS must be an integer >= 0 (0: no scheduler), got '{bad}'" in res.stderr
+  res = subprocess.run(["bash", script], capture_output=True, text=True, timeout=900,
+                       env={**env, "PRIM_ITERATIONS": "0 0 0", "SCHED_SECONDS": "0", "EPISODES": "1", "SEEDS": "0",
+                            "EVAL_SECONDS": "0.2", "EXTRA": "--device cpu"})
+  assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+  assert "SCHED_SECONDS=0: no scheduler" in res.stdout
+  assert not (run / "scheduler").exists() and not (out / "logs" / "fly-walk-mount_scheduler.log").exists()
+  runs = json.loads((run / "compare.json").read_text())["runs"]
+  assert "hierarchy" not in runs and any(k.startswith("heuristic") for k in runs), sorted(runs)
+  assert sum(k.startswith("primitive") for k in runs) == 3, sorted(runs)
+
+
 def test_pipeline_copy_trains_the_others_then_copies(tmp_path, monkeypatch):
   """train/pipeline.py --copy 2=0 (PRIM_COPY's equivalent): sub-task 2 is not trained; once the
   others are, sub-task 0's directory is copied in its place (replacing what was there, with no

@@ -154,17 +154,19 @@ if [[ "${STOP_AFTER:-}" == primitives ]]; then
   exit 0
 fi
 
-pids=()
-((SCHED_SECONDS == 0)) && echo "[reproduce] SCHED_SECONDS=0: no scheduler; the comparison has the heuristic and the primitives"
-for t in $TASKS; do
-  ((SCHED_SECONDS == 0)) && break
-  set_aside "$OUT_DIR/runs/$t/pipeline/scheduler" "$EXTRA $SCHED_EXTRA"
-  python train/scheduler.py --task "$t" --primitives "$OUT_DIR/runs/$t/pipeline" --max-iterations "$MAX_ITERATIONS" \
-    --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" $SCHED_EXTRA > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &
-  pids+=($!)
-done
-for p in "${pids[@]}"; do wait "$p" || fail=1; done
-[[ $fail == 0 ]] || { echo "[reproduce] a scheduler training failed (see $OUT_DIR/logs)"; exit 1; }
+if ((SCHED_SECONDS == 0)); then
+  echo "[reproduce] SCHED_SECONDS=0: no scheduler; the comparison has the heuristic and the primitives"
+else
+  pids=()
+  for t in $TASKS; do
+    set_aside "$OUT_DIR/runs/$t/pipeline/scheduler" "$EXTRA $SCHED_EXTRA"
+    python train/scheduler.py --task "$t" --primitives "$OUT_DIR/runs/$t/pipeline" --max-iterations "$MAX_ITERATIONS" \
+      --max-seconds "$SCHED_SECONDS" --save-interval 20 "${common[@]}" $SCHED_EXTRA > "$OUT_DIR/logs/${t}_scheduler.log" 2>&1 &
+    pids+=($!)
+  done
+  for p in "${pids[@]}"; do wait "$p" || fail=1; done
+  [[ $fail == 0 ]] || { echo "[reproduce] a scheduler training failed (see $OUT_DIR/logs)"; exit 1; }
+fi
 
 dev=()
 [[ "$EXTRA" == *"--device cpu"* ]] && dev=(--device cpu)

@@ -228,7 +228,9 @@ def test_stairs_primitive_starts_where_the_car_hands_over():
   from tasks.car_leg import CAR, STAIRS_OFFSET, STAIRS_SPREAD
 
   task = get_task("car-leg-stairs")
-  front_x = 100.0 + STAIRS_OFFSET
+  x_riser = task.map.segment_starts()[1][0]
+  assert x_riser == pytest.approx(100.0)  # the x of the numbers below
+  front_x = x_riser + STAIRS_OFFSET
   env = make_env(task, 64, device="cpu", subtask=1, seed=1)
   env.reset()
   x = env.sim.qpos[:, 0]

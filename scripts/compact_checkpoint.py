@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Copy a run directory's latest checkpoints as compact ones (no optimizer state, float16
-weight matrices: ~13 MB for a Tab. 5 primitive instead of ~80 MB), with their run.json and
-design.jsonl, so a run can be carried off a GPU machine that may be taken back and continued
-elsewhere.
+weight matrices: ~13 MB for a Tab. 5 primitive instead of ~80 MB), with their run.json,
+design.jsonl and warm_start.json (a warm start's fit), so a run can be carried off a GPU machine
+that may be taken back and continued elsewhere.
 
   python scripts/compact_checkpoint.py runs/car-leg-stairs/RUN carry/car-leg-stairs/RUN
 
@@ -35,7 +35,7 @@ def compact_run(run: str, out: str) -> list[str]:
       continue
     dst_dir = os.path.join(out, os.path.relpath(d, run))
     written.append(compact_checkpoint(ckpt, os.path.join(dst_dir, os.path.basename(ckpt)), copy_compact=True))
-    for extra in ("run.json", "design.jsonl"):
+    for extra in ("run.json", "design.jsonl", "warm_start.json"):
       if os.path.exists(os.path.join(d, extra)):
         shutil.copyfile(os.path.join(d, extra), os.path.join(dst_dir, extra))
   return written

@@ -148,3 +148,25 @@ def test_power_limit_caps_torque_times_speed():
   assert sim.ctrl[1, 0].item() == 1.0
   with pytest.raises(ValueError, match="power_limits name unknown joints"):
     Simulator(xml, 1, device="cpu", power_limits={"x": 5.0})
+
+
+def test_power_limited_brake_removes_energy_at_the_power_limit():
+  """A flywheel (I = m r^2 / 2 = 0.005 kg m^2) spinning at w0 = 100 rad/s, braked with the full
+  command through a 5-W limit (gear 10: the cap binds while w > 5 / 10): its kinetic energy falls
+  at exactly P, so w(t)^2 = w0^2 - 2 P t / I, and it turns I (w0^3 - w^3) / (3 P) rad meanwhile
+  (the car's braking distance m v^3 / (12 P) over four wheels; examples/car_leg_scripted.py plans
+  its stop with it). At t = 2 s: w = 77.46 rad/s after 178.4 rad."""
+  xml = """<mujoco><option timestep="0.002" integrator="Euler" gravity="0 0 0"/>
+    <worldbody><body><joint name="w" type="hinge" axis="0 0 1"/>
+      <geom type="cylinder" size="0.1 0.02" mass="1" contype="0" conaffinity="0"/></body></worldbody>
+    <actuator><motor joint="w" gear="10" ctrlrange="-1 1"/></actuator></mujoco>"""
+  inertia, power, w0 = 0.005, 5.0, 100.0
+  sim = Simulator(xml, 2, device="cpu", power_limits={"w": power})
+  sim.reset(qvel=torch.tensor([[w0], [w0]]))
+  brake = torch.tensor([[-1.0], [0.0]])  # world 1 coasts: no loss without the brake
+  for _ in range(1000):
+    sim.step(brake)
+  w = math.sqrt(w0 ** 2 - 2 * power * 2.0 / inertia)
+  assert sim.qvel[0, 0].item() == pytest.approx(w, rel=2e-3)
+  assert sim.qpos[0, 0].item() == pytest.approx(inertia * (w0 ** 3 - w ** 3) / (3 * power), rel=2e-3)
+  assert sim.qvel[1, 0].item() == pytest.approx(w0, rel=1e-5)

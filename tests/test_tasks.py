@@ -263,6 +263,41 @@ def test_stairs_primitive_starts_where_the_car_hands_over():
   assert 99.25 <= front_x <= car.sim.qpos[0, 0].item() + 0.05
 
 
+def test_scripted_car_stops_at_rest_against_the_first_riser():
+  """examples/car_leg_scripted.py's car, from rest 25 m before the first riser (x 100) at a
+  heading of 0.1 rad: it reaches its cruise speed (v_max 13.5 m/s, from which the power-limited
+  brakes stop within the profile's 19-m sight), plans its stop from the observed profile and ends
+  at rest, upright, heading straight, with its front tyres (0.7 m ahead of x) at most 0.3 m
+  short of the riser and not through it: x in [99.0, 99.35] (the stair climber starts in [97.5,
+  99.3]), where the full-power car hits the riser at ~16 m/s and flips (RESULTS.md, session 23)."""
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import drive_to_riser
+  from tasks.car_leg import CAR
+
+  task = get_task("car-leg-stairs")
+  x_riser = task.map.segment_starts()[1][0]
+  subs = list(task.subtasks)
+  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=-25.0, start_spread=0.0, curriculum=None)
+  env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
+  env.reset()
+  env.set_expert_configuration(1)
+  q = env.sim.qpos.clone()
+  q[0, 3:7] = torch.tensor([math.cos(0.05), 0.0, 0.0, math.sin(0.05)])  # yaw 0.1 rad
+  env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel))
+  fastest = 0.0
+  for i in range(int(5.0 / env.dt)):
+    _, _, dones, _ = env.step(drive_to_riser(env, i))
+    assert not dones[0], f"the episode ended at step {i}"
+    fastest = max(fastest, env.sim.qvel[0, 0].item())
+  q, v = env.sim.qpos[0], env.sim.qvel[0]
+  assert 12.0 < fastest < 14.0
+  assert x_riser - 1.0 <= q[0].item() <= x_riser - 0.65
+  assert v[:3].norm().item() < 0.3
+  up_z = 1 - 2 * (q[4] ** 2 + q[5] ** 2)
+  assert up_z.item() > math.cos(math.radians(10))
+  assert abs(quat_yaw(q[None, 3:7]).item()) < 0.05
+
+
 def test_legged_configuration_stands():
   """Car-leg's locked-leg walker (the example task file's: wheels locked, legs rolled 30 deg
   down) stands: its locked legs lift the base above the height it starts at (tires on the

@@ -1,0 +1,118 @@
+"""A scripted car for car-leg-stairs: what the car configuration does without learning, and a
+controller that a primitive's warm start can clone (--init-controller).
+
+`drive_to_riser`: the car configuration (limbs rigid and straight, the steering locked) with its
+four wheels driven. It drives at full power, plans its braking from the first riser it sees in
+the terrain profile, creeps the last metre and stops with its front tyres against the riser, at
+rest and upright: the state the stair climber starts from (tasks/car_leg.py STAIRS_OFFSET). The
+heading is held by skid steering (left against right wheels). It reads only what the policy
+observes (the profile, the base's height, orientation and velocities), so a clone can reproduce
+it. A trained car instead hits the riser at speed (~16 m/s at full power) and may wheelie and
+flip there (RESULTS.md, session 23).
+
+  python examples/car_leg_scripted.py --seconds 12
+  python train/primitive.py --task car-leg-stairs --subtask 0 --configuration expert \
+    --init-controller examples/car_leg_scripted.py:drive_to_riser
+"""
+
+import argparse
+import math
+import os
+import sys
+
+import mujoco
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from l2r_warp.env import ReconfigEnv, make_env, quat_yaw
+
+TASK = "car-leg-stairs"
+LEGS = ("fl", "fr", "rl", "rr")
+FRONT_REACH = 0.7  # the front tyres' leading edge ahead of the base: hip x 0.5 + tyre radius 0.2
+
+
+def riser_distance(env: ReconfigEnv, rise: float = 0.2) -> torch.Tensor:
+  """A lower bound on the distance (m) from the base to the first ground ahead that is `rise`
+  above the ground under it, from the observed profile (the sample before the first high one: the
+  riser lies between the two); +inf where none is seen. 0 means within one sample spacing."""
+  obs = env.get_observations()
+  offsets = env._obs_offsets
+  profile = obs["task"][:, :offsets.numel()]  # ground - base z at the sample points
+  height = obs["state"][:, 0]  # base z - ground under it
+  high = (profile + height[:, None] > rise) & (offsets[None, :] > 0)
+  first = high.float().argmax(1)
+  prev = offsets[(first - 1).clamp(min=0)].clamp(min=0.0)
+  return torch.where(high.any(1), prev, torch.full_like(prev, math.inf))
+
+
+def drive_to_riser(env: ReconfigEnv, step: int = 0, v_max: float = 13.5, margin: float = 0.7, creep: float = 0.8,
+                   kv: float = 1.0, k_hold: float = 0.015, k_yaw: float = 1.0, k_rate: float = 0.2,
+                   max_turn: float = 0.3) -> torch.Tensor:
+  """Wheel commands in [-1, 1] (every other actuator 0: locked in the car configuration).
+
+  With the first riser d metres ahead of the base (riser_distance), the speed target is the speed
+  from which the wheels still stop within `margin` of the room left before the last sample
+  spacing: braking is power-limited (|torque w| <= P per wheel, so the braking force is 4 P / v)
+  and stops from v in m v^3 / (12 P), hence v = (12 P margin room / m)^(1/3), plus `creep`; and
+  v_max where no riser is seen: the speed that stops within the profile's sight (19 m). A
+  proportional loop (kv per m/s of the base's forward speed) tracks it, and skid steering (left
+  against right wheels, at most max_turn) holds heading 0. Once the riser is within one spacing
+  (the front tyres, 0.7 m ahead of the base, are then at most 0.3 m short of it at a 1-m
+  spacing) every wheel is braked on its own speed, u = -k_hold w: a gain that stays stable at the
+  0.04-s control step even for a wheel that slips (the speed loop there spins the front tyres
+  against the riser and rocks the car)."""
+  names = env.sim.lockable
+  obs = env.get_observations()["state"]
+  quat, lin, ang = obs[:, 1:5], obs[:, 5:8], obs[:, 8:11]
+  d = riser_distance(env)
+  spacing = float(env.task.obs.spacing)
+  room = (d - spacing - FRONT_REACH).clamp(min=0.0)
+  power = float(env.sim.act_power[mujoco.mj_name2id(env.sim.mjm, mujoco.mjtObj.mjOBJ_ACTUATOR, "fl_wheel")])
+  mass = float(env.sim.mjm.body_mass.sum())
+  v_target = (creep + torch.pow(12.0 * power * margin * room / mass, 1.0 / 3.0)).clamp(max=v_max)
+  turn = (k_yaw * quat_yaw(quat) + k_rate * ang[:, 2]).clamp(-max_turn, max_turn)  # > 0: turn right
+  u = (kv * (v_target - lin[:, 0])).clamp(-1.0, 1.0) * (1.0 - turn.abs())
+  stop = d <= 0
+  act = torch.zeros(env.num_envs, len(names), device=env.sim.torch_device)
+  for leg in LEGS:
+    side = 1.0 if leg.endswith("l") else -1.0
+    j = names.index(f"{leg}_wheel")
+    w = env.sim.qvel[:, int(env.sim.lock_dadr[j])]
+    act[:, j] = torch.where(stop, -k_hold * w, u + side * turn)
+  return act.clamp(-1.0, 1.0)
+
+
+def run(seconds: float, num_envs: int = 2, device: str = "cpu", every: float = 1.0, **kw) -> dict:
+  """Drives from the car's start (the map's start, random heading) in the car configuration;
+  prints the worlds' x, forward speed and heading every `every` s; returns where they end."""
+  env = make_env(TASK, num_envs, device=device, subtask=0)
+  env.set_expert_configuration(0)
+  crashed = torch.zeros(num_envs, dtype=torch.bool, device=env.sim.torch_device)
+  n_every = max(1, int(round(every / env.dt)))
+  for k in range(int(round(seconds / env.dt))):
+    _, _, dones, extras = env.step(drive_to_riser(env, k, **kw))
+    crashed |= dones.bool() & ~extras["time_outs"]
+    if (k + 1) % n_every == 0:
+      q, v = env.sim.qpos, env.sim.qvel
+      print(f"t {(k + 1) * env.dt:5.2f}", " | ".join(
+        f"x {q[i, 0]:7.2f} vx {v[i, 0]:6.2f} yaw {quat_yaw(q[i:i + 1, 3:7]).item():+.3f}" for i in range(num_envs)))
+  q, v = env.sim.qpos, env.sim.qvel
+  return {"x": q[:, 0].tolist(), "z": q[:, 2].tolist(), "vx": v[:, 0].tolist(), "crashed": crashed.tolist()}
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  p.add_argument("--seconds", type=float, default=12.0)
+  p.add_argument("--num-envs", type=int, default=2)
+  p.add_argument("--device", default="cpu")
+  a = p.parse_args(argv)
+  if a.seconds <= 0:
+    p.error(f"--seconds must be positive, got {a.seconds}")
+  if a.num_envs < 1:
+    p.error(f"--num-envs must be >= 1, got {a.num_envs}")
+  print(run(a.seconds, a.num_envs, a.device))
+
+
+if __name__ == "__main__":
+  main()

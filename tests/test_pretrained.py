@@ -1,7 +1,10 @@
-"""The checkpoints under pretrained/ (RESULTS.md, session 22) load with the repository's own tools
-and behave as their README says: each primitive is its sub-task's expert configuration, the
-hierarchy keeps the walker in the tunnel and walks, and its ONNX export matches torch."""
+"""The checkpoints under pretrained/ (RESULTS.md, sessions 22 and 24) load with the repository's own
+tools and behave as their README says: each primitive is its sub-task's expert configuration, the
+fly-walk-mount hierarchy keeps the walker in the tunnel and walks, its ONNX export matches torch,
+and the car-leg-stairs car drives to the first riser and stays there."""
 
+import dataclasses
+import math
 import os
 
 import numpy as np
@@ -10,10 +13,12 @@ import torch
 from l2r_warp.export import ControlHead, export_hierarchy
 from l2r_warp.onnx_runner import OnnxHierarchy
 from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, checkpoint_infos, latest_checkpoint
-from l2r_warp.scheduler import make_scheduler_env
+from l2r_warp.env import make_env
+from l2r_warp.scheduler import load_primitive, make_scheduler_env
 from tasks import get_task
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "pretrained", "fly-walk-mount")
+CAR_LEG = os.path.join(os.path.dirname(ROOT), "car-leg-stairs")
 
 
 def test_pretrained_fly_walk_mount_primitives_are_the_expert_configurations():
@@ -64,3 +69,40 @@ def test_pretrained_fly_walk_mount_hierarchy_walks_the_tunnel_and_exports(tmp_pa
     for k, prim in enumerate(senv.primitives):
       ref = ControlHead(prim.actor)(env_obs["state"], env_obs["task"], env_obs["design"]).numpy()
       np.testing.assert_allclose(h.control(np.array([k, k]), np_obs), ref, rtol=1e-5, atol=1e-4)  # locked joints' outputs reach ~200 (masked)
+
+
+def test_pretrained_car_leg_stairs_car_drives_to_the_first_riser_and_stays_there():
+  """pretrained/car-leg-stairs/subtask_0, the DAgger clone of examples/car_leg_scripted.py's car,
+  in the car configuration, from rest 25 m before the first riser (x 100), heading 0, for 8 s.
+  Measured on the CPU: it comes in at 5.2 m/s 1.2 m before the riser, brakes to x 99.32 at
+  0.06 m/s at 3.2 s, then pushes into the riser, its front tyres part way up the face (x up to
+  99.96), and is kicked back, between x 98.2 and 99.96, without crashing. The scripted car it
+  copies creeps in and stays at x 99.30. So: it gets there (x >= 99.0) within 4 s, never
+  crashes, and stays at the riser, x in [97.5, 100.3] from 4 s on (the climber starts in [97.5,
+  99.3]). A car at full power hits the riser at ~16 m/s and flips; one that does not drive stays
+  at x 75."""
+  from tasks.car_leg import CAR
+
+  ckpt = latest_checkpoint(os.path.join(CAR_LEG, "subtask_0"))
+  fixed = torch.load(ckpt, map_location="cpu", weights_only=False)["fixed_design"]
+  task = get_task("car-leg-stairs")
+  locked = {n: a for n, m, a in zip(task.robot.lockable, fixed["mask"], fixed["angles"]) if m > 0.5}
+  assert sorted(locked) == sorted(CAR.locks) and all(abs(a - CAR.locks[n]) < 1e-6 for n, a in locked.items())
+
+  x_riser = task.map.segment_starts()[1][0]
+  subs = list(task.subtasks)
+  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=-25.0, start_spread=0.0, curriculum=None)
+  env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
+  env.reset()
+  car = load_primitive(ckpt, env, 0)
+  env.set_configuration(car.mask.bool()[None], car.angles[None])
+  arrived = None
+  for i in range(int(8.0 / env.dt)):
+    _, _, dones, _ = env.step(car.control(env.get_observations()))
+    assert not dones[0], f"the episode ended at step {i}"
+    x = env.sim.qpos[0, 0].item()
+    if arrived is None and x >= x_riser - 1.0:
+      arrived = i
+    if (i + 1) * env.dt >= 4.0:
+      assert x_riser - 2.5 <= x <= x_riser + 0.3, (i, x)
+  assert arrived is not None and (arrived + 1) * env.dt <= 4.0, arrived

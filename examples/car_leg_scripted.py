@@ -32,11 +32,12 @@ LEGS = ("fl", "fr", "rl", "rr")
 FRONT_REACH = 0.7  # the front tyres' leading edge ahead of the base: hip x 0.5 + tyre radius 0.2
 
 
-def riser_distance(env: ReconfigEnv, rise: float = 0.2) -> torch.Tensor:
+def riser_distance(env: ReconfigEnv, obs=None, rise: float = 0.2) -> torch.Tensor:
   """A lower bound on the distance (m) from the base to the first ground ahead that is `rise`
   above the ground under it, from the observed profile (the sample before the first high one: the
-  riser lies between the two); +inf where none is seen. 0 means within one sample spacing."""
-  obs = env.get_observations()
+  riser lies between the two); +inf where none is seen. 0 means within one sample spacing. `obs`:
+  env.get_observations(), when the caller has it already."""
+  obs = env.get_observations() if obs is None else obs
   offsets = env._obs_offsets
   profile = obs["task"][:, :offsets.numel()]  # ground - base z at the sample points
   height = obs["state"][:, 0]  # base z - ground under it
@@ -63,9 +64,9 @@ def drive_to_riser(env: ReconfigEnv, step: int = 0, v_max: float = 13.5, margin:
   0.04-s control step even for a wheel that slips (the speed loop there spins the front tyres
   against the riser and rocks the car)."""
   names = env.sim.lockable
-  obs = env.get_observations()["state"]
-  quat, lin, ang = obs[:, 1:5], obs[:, 5:8], obs[:, 8:11]
-  d = riser_distance(env)
+  obs = env.get_observations()
+  quat, lin, ang = obs["state"][:, 1:5], obs["state"][:, 5:8], obs["state"][:, 8:11]
+  d = riser_distance(env, obs)
   spacing = float(env.task.obs.spacing)
   room = (d - spacing - FRONT_REACH).clamp(min=0.0)
   power = float(env.sim.act_power[mujoco.mj_name2id(env.sim.mjm, mujoco.mjtObj.mjOBJ_ACTUATOR, "fl_wheel")])

@@ -25,3 +25,22 @@ def free_bodies_xml(bodies: str, integrator: str = "Euler", timestep: float = 0.
 @pytest.fixture
 def device():
   return "cpu"
+
+
+def car_before_first_riser(offset: float):
+  """car-leg-stairs' car (its expert configuration) at rest `offset` m from the first riser
+  (x 100; negative: before it), heading 0, in one CPU world: the stairs sub-task's start moved
+  there, without spread, curriculum or random heading."""
+  import dataclasses
+
+  from l2r_warp import make_env
+  from tasks import get_task
+  from tasks.car_leg import CAR
+
+  task = get_task("car-leg-stairs")
+  subs = list(task.subtasks)
+  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=offset, start_spread=0.0, curriculum=None)
+  env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
+  env.reset()
+  env.set_expert_configuration(1)
+  return env

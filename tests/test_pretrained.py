@@ -3,7 +3,6 @@ tools and behave as their README says: each primitive is its sub-task's expert c
 fly-walk-mount hierarchy keeps the walker in the tunnel and walks, its ONNX export matches torch,
 and the car-leg-stairs car drives to the first riser and stays there."""
 
-import dataclasses
 import math
 import os
 
@@ -13,9 +12,9 @@ import torch
 from l2r_warp.export import ControlHead, export_hierarchy
 from l2r_warp.onnx_runner import OnnxHierarchy
 from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, checkpoint_infos, latest_checkpoint
-from l2r_warp.env import make_env
 from l2r_warp.scheduler import load_primitive, make_scheduler_env
 from tasks import get_task
+from tests.conftest import car_before_first_riser
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "pretrained", "fly-walk-mount")
 CAR_LEG = os.path.join(os.path.dirname(ROOT), "car-leg-stairs")
@@ -90,12 +89,8 @@ def test_pretrained_car_leg_stairs_car_drives_to_the_first_riser_and_stays_there
   assert sorted(locked) == sorted(CAR.locks) and all(abs(a - CAR.locks[n]) < 1e-6 for n, a in locked.items())
 
   x_riser = task.map.segment_starts()[1][0]
-  subs = list(task.subtasks)
-  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=-25.0, start_spread=0.0, curriculum=None)
-  env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
-  env.reset()
+  env = car_before_first_riser(-25.0)  # in the CAR configuration, the one the checkpoint holds (above)
   car = load_primitive(ckpt, env, 0)
-  env.set_configuration(car.mask.bool()[None], car.angles[None])
   arrived = None
   for i in range(int(8.0 / env.dt)):
     _, _, dones, _ = env.step(car.control(env.get_observations()))

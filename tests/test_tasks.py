@@ -15,6 +15,7 @@ from l2r_warp import make_env
 from l2r_warp.env import ReconfigEnv, quat_yaw
 from l2r_warp.task import without_start_spreads
 from tasks import get_task, list_tasks
+from tests.conftest import car_before_first_riser
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
@@ -225,7 +226,7 @@ def test_stairs_primitive_starts_where_the_car_hands_over():
   range, and the front-most start sits against the riser without penetrating it (at rest with no
   command it stays within 1 cm and below 0.05 m/s; a start 0.2 m further on is kicked back by
   the contact)."""
-  from tasks.car_leg import CAR, STAIRS_OFFSET, STAIRS_SPREAD
+  from tasks.car_leg import STAIRS_OFFSET, STAIRS_SPREAD
 
   task = get_task("car-leg-stairs")
   x_riser = task.map.segment_starts()[1][0]
@@ -245,11 +246,7 @@ def test_stairs_primitive_starts_where_the_car_hands_over():
     front.step(torch.zeros(1, front.num_actions))
   assert abs(front.sim.qpos[0, 0].item() - front_x) < 0.01 and abs(front.sim.qvel[0, 0].item()) < 0.05
 
-  subs = list(task.subtasks)
-  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=-2.5, start_spread=0.0, curriculum=None)
-  car = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
-  car.reset()
-  car.set_expert_configuration(1)
+  car = car_before_first_riser(-2.5)
   a = torch.tensor([[1.0 if n.endswith("_wheel") else 0.0 for n in car.sim.lockable]])
   fastest = 0.0
   for _ in range(20):
@@ -272,15 +269,9 @@ def test_scripted_car_stops_at_rest_against_the_first_riser():
   99.3]), where the full-power car hits the riser at ~16 m/s and flips (RESULTS.md, session 23)."""
   sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
   from car_leg_scripted import drive_to_riser
-  from tasks.car_leg import CAR
 
-  task = get_task("car-leg-stairs")
-  x_riser = task.map.segment_starts()[1][0]
-  subs = list(task.subtasks)
-  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=-25.0, start_spread=0.0, curriculum=None)
-  env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
-  env.reset()
-  env.set_expert_configuration(1)
+  x_riser = get_task("car-leg-stairs").map.segment_starts()[1][0]
+  env = car_before_first_riser(-25.0)
   q = env.sim.qpos.clone()
   q[0, 3:7] = torch.tensor([math.cos(0.05), 0.0, 0.0, math.sin(0.05)])  # yaw 0.1 rad
   env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel))

@@ -84,6 +84,87 @@ def drive_to_riser(env: ReconfigEnv, step: int = 0, v_max: float = 13.5, margin:
   return act.clamp(-1.0, 1.0)
 
 
+LEG_SIDE = {"fl": 1.0, "fr": -1.0, "rl": 1.0, "rr": -1.0}
+LEG_HIP_X = {"fl": 0.5, "fr": 0.5, "rl": -0.5, "rr": -0.5}
+LINK = 0.4  # thigh and shin length
+TYRE = 0.2  # tyre radius
+
+
+def _leg_lift(r: torch.Tensor) -> torch.Tensor:
+  """Height of the wheel above the hip (the leg's plane, pitch 0) with hip roll and knee both at
+  r (left-leg sign): the thigh at r, the shin at 2 r."""
+  return LINK * (torch.sin(r) + torch.sin(2.0 * r))
+
+
+def _leg_angle(z: torch.Tensor, limit: float = math.pi / 4, iters: int = 6) -> torch.Tensor:
+  """The r in [-limit, limit] with _leg_lift(r) = z (clamped to the reachable lift): Newton on a
+  monotone function, from the linearised guess."""
+  z = z.clamp(_leg_lift(torch.tensor(-limit)).item(), _leg_lift(torch.tensor(limit)).item())
+  r = z / (3.0 * LINK)
+  for _ in range(iters):
+    r = (r - (_leg_lift(r) - z) / (LINK * (torch.cos(r) + 2.0 * torch.cos(2.0 * r)))).clamp(-limit, limit)
+  return r
+
+
+def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float = 0.4, spin: float = 4.5,
+                 lead: float = 0.15, clear: float = 0.06, reach: float = 0.3, k_pitch: float = 3.0,
+                 k_roll: float = 2.0, slope: float = 0.5, over: float = 0.1, order=("fl", "fr", "rl", "rr")) -> torch.Tensor:
+  """Servo targets in [-1, 1] for the stair climber (tasks/car_leg.py WALKER with its servos:
+  legs a position in +-45 deg, wheels a speed in +-10 rad/s), memoryless: it reads the state.
+
+  A wheel whose tyre front is at a riser's face (the ground 0.24 m ahead of its centre is
+  higher than under it) climbs it: of those, only the lowest (then the first in `order`). The climbing wheel spins
+  at `spin` rad/s against the face (friction 1.5 carries it up) while its leg lifts it toward the
+  tread, `lead` m above where it is, to `clear` above the tread's top, and once there reaches
+  `reach` m forward onto it. Every other leg holds its wheel `e0` below its hip, along the
+  torso's down, corrected for the torso's pitch and roll: the torso pitches nose-up toward
+  `slope` times the slope between the front and rear wheels' ground, and rolls level. Their
+  wheels roll at `speed`. It uses the simulator's state (wheel and hip positions, the map's
+  ground): a teacher for a clone that sees only the observation (train/primitive.py
+  --init-controller), labelling the clone's own states (DAgger)."""
+  sim = env.sim
+  names = sim.lockable
+  if not hasattr(env, "_climb_bodies"):
+    env._climb_bodies = (torch.tensor([sim.body_id(f"{l}/wheel") for l in LEGS], device=sim.torch_device),
+                         torch.tensor([sim.body_id(f"{l}/hip") for l in LEGS], device=sim.torch_device))
+  wb, hb = env._climb_bodies
+  W, H = sim.xpos[:, wb], sim.xpos[:, hb]  # [N, 4, 3]
+  q = sim.qpos[:, 3:7]
+  w, x, y, z = q.unbind(1)
+  pitch = torch.asin((2.0 * (w * y - z * x)).clamp(-1.0, 1.0))  # > 0: nose down
+  roll = torch.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+  xw, zw = W[..., 0], W[..., 2]
+  g_under = torch.stack([env.ground(xw[:, i] - over) for i in range(4)], 1)  # a riser's tread: once `over` past it
+  g_ahead = torch.stack([env.ground(xw[:, i] + TYRE + 0.04) for i in range(4)], 1)
+  at_face = g_ahead > g_under + 0.1
+  # one wheel climbs at a time: of those at a face, the lowest (the rear pair when it lags two
+  # treads behind the front), ties broken by `order`
+  rank = torch.tensor([order.index(l) for l in LEGS], device=sim.torch_device, dtype=torch.float32)
+  score = torch.where(at_face, g_under + 0.01 * rank, torch.full_like(g_under, math.inf))
+  climbing = at_face & (torch.arange(4, device=sim.torch_device) == score.argmin(1, keepdim=True))
+  gf, gr = g_under[:, :2].mean(1), g_under[:, 2:].mean(1)
+  alpha = slope * torch.atan2(gf - gr, torch.ones_like(gf))  # nose-up wanted
+  nose_up = -pitch
+  ca, sa = torch.cos(nose_up), torch.sin(nose_up)
+  act = torch.zeros(env.num_envs, len(names), device=sim.torch_device)
+  for i, l in enumerate(LEGS):
+    side, hx = LEG_SIDE[l], LEG_HIP_X[l]
+    goal = g_ahead[:, i] + TYRE + clear
+    corr = k_pitch * hx * (torch.sin(alpha) - torch.sin(nose_up)) - k_roll * side * 0.8 * torch.sin(roll)
+    c = climbing[:, i]
+    dz = torch.where(c, torch.minimum(zw[:, i] + lead, goal) - H[:, i, 2], -(e0 + corr))
+    dx = torch.where(c & (zw[:, i] > goal - 0.08), torch.full_like(dz, reach), torch.zeros_like(dz))
+    xt, zt = dx * ca + dz * sa, -dx * sa + dz * ca  # into the torso's frame
+    p = torch.atan(xt / torch.where(zt.abs() > 1e-6, zt, torch.full_like(zt, 1e-6))).clamp(-0.78, 0.78)
+    r = _leg_angle(zt / torch.cos(p))
+    scale = math.pi / 4
+    act[:, names.index(f"{l}_pitch")] = p / scale
+    act[:, names.index(f"{l}_roll")] = side * r / scale
+    act[:, names.index(f"{l}_knee")] = side * r / scale
+    act[:, names.index(f"{l}_wheel")] = torch.where(c, torch.full_like(dz, spin), torch.full_like(dz, speed / TYRE)) / 10.0
+  return act.clamp(-1.0, 1.0)
+
+
 def run(seconds: float, num_envs: int = 2, device: str = "cpu", every: float = 1.0, **kw) -> dict:
   """Drives from the car's start (the map's start, random heading) in the car configuration;
   prints the worlds' x, forward speed and heading every `every` s; returns where they end."""

@@ -4,7 +4,8 @@ The legged walker (examples/car_leg_stairs_legged_walker.py) locks the wheels an
 so each leg steps with three joints (pitch, roll, knee). This one also locks the hip roll at
 -30 deg (legs angled down), as the first registered walker did. The knee (+-45 deg) is then the
 only way to lift a foot: 0.49 m of travel against the 0.4 m riser. Everything else (robot, map, curriculum, horizon, PPO
-parameters) is the registered task's.
+parameters) is the registered task's, but its actions stay motor commands (the registered climber's
+are servo targets since session 25), as in its runs.
 
   python train/primitive.py --task examples/car_leg_stairs_roll_locked.py --subtask 1 --configuration expert
   python scripts/evaluate.py --task examples/car_leg_stairs_roll_locked.py --policy RUN --mode primitive --subtask 1
@@ -22,4 +23,4 @@ WALKER = Configuration("walker-roll-locked", {**car_leg.LEGGED_WALKER.locks, **R
 
 plane, stairs = car_leg.STAIRS.subtasks
 TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-roll-locked",
-                           subtasks=[plane, dataclasses.replace(stairs, expert=WALKER)])
+                           subtasks=[plane, dataclasses.replace(stairs, expert=WALKER, servo={})])

@@ -10,6 +10,12 @@ that has turned many times is not wound back.
 `ctrl_kernel` writes MJWarp's `ctrl` from the policy's action (clipped to the control range),
 zeroing the actuators of locked joints and limiting power-limited ones to |tau w| <= P; while a world is in a configuration transition (kernels/transition.py) the actuators of
 lockable joints get the PD transition command instead and the other actuators get zero.
+
+A world's actuator may be a servo (`servo[w, a]` = (kp, kd, scale), set per primitive): with
+kp > 0 the action a is a joint-position target, tau = kp (scale a - q) - kd qd; with kp = 0 and
+kd > 0 a joint-velocity target, tau = kd (scale a - qd); (0, 0, *) is the plain motor,
+tau = gear a. The servo runs at every physics sub-step, inside the control step that holds the
+action, and its ctrl = tau / gear is clipped and power-limited like a motor's.
 """
 
 import warp as wp
@@ -83,6 +89,8 @@ def ctrl_kernel(
   act_position: wp.array[int],
   act_dadr: wp.array[int],
   act_power: wp.array[float],
+  act_qadr: wp.array[int],
+  servo_in: wp.array2d[wp.vec3],
   # Locks:
   lk_qadr: wp.array[int],
   lk_dadr: wp.array[int],
@@ -116,6 +124,12 @@ def ctrl_kernel(
     ctrl_out[worldid, a] = wp.clamp(tau / act_gear[a], rng[0], rng[1])
     return
   u = wp.clamp(action_in[worldid, a], rng[0], rng[1])
+  servo = servo_in[worldid, a]
+  if servo[0] > 0.0:  # position servo
+    tau = servo[0] * (servo[2] * u - qpos_in[worldid, act_qadr[a]]) - servo[1] * qvel_in[worldid, act_dadr[a]]
+    u = wp.clamp(tau / act_gear[a], rng[0], rng[1])
+  elif servo[1] > 0.0:  # velocity servo
+    u = wp.clamp(servo[1] * (servo[2] * u - qvel_in[worldid, act_dadr[a]]) / act_gear[a], rng[0], rng[1])
   if j >= 0:
     if lock_mask_in[worldid, j] > 0.5:
       u = 0.0
@@ -143,8 +157,8 @@ def launch_ctrl(sim):
     ctrl_kernel,
     dim=(sim.num_envs, sim.nu),
     inputs=[
-      act["lock"], act["gear"], act["ctrlrange"], act["position"], act["dadr"], act["power"], lk["qadr"], lk["dadr"],
-      lk["kp"], lk["kd"], sim._trans_active, sim._trans_target,
+      act["lock"], act["gear"], act["ctrlrange"], act["position"], act["dadr"], act["power"], act["qadr"], sim._servo,
+      lk["qadr"], lk["dadr"], lk["kp"], lk["kd"], sim._trans_active, sim._trans_target,
       sim._action, sim._lock_mask, sim.d.qpos, sim.d.qvel,
     ],
     outputs=[sim.d.ctrl],

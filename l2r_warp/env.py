@@ -149,6 +149,10 @@ class ReconfigEnv(VecEnv):
     self._qpos0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32)
     self._act_dof = torch.as_tensor(sim.act_dadr, device=dev, dtype=torch.long)
     self._act_gear = torch.as_tensor(sim.act_gear, device=dev)
+    self._servo_table = self._servo_tables(task)  # [sub-tasks, nu, 3]: each primitive's servos
+    self.has_servo = bool((self._servo_table[..., :2] > 0).any())
+    if subtask is not None:
+      self.set_servo(subtask)
 
     N = self.num_envs
     self.episode_length_buf = torch.zeros(N, dtype=torch.long, device=dev)
@@ -338,10 +342,40 @@ class ReconfigEnv(VecEnv):
     return mask, angles
 
   def set_expert_configuration(self, subtask: int | None = None, env_ids=None):
-    st = self.task.subtasks[subtask if subtask is not None else (self.subtask or 0)]
-    mask, angles = self.configuration_tensors(st.expert)
+    """Lock the sub-task's expert configuration and give its primitive's actions their meaning
+    (set_servo)."""
+    k = subtask if subtask is not None else (self.subtask or 0)
+    mask, angles = self.configuration_tensors(self.task.subtasks[k].expert)
     n = self.num_envs if env_ids is None else len(env_ids)
     self.sim.set_configuration(mask.expand(n, -1), angles.expand(n, -1), env_ids)
+    self.set_servo(k, env_ids)
+
+  def _servo_tables(self, task: TaskSpec) -> torch.Tensor:
+    sim = self.sim
+    mjm = sim.mjm
+    joint_of = {mjm.joint(int(mjm.actuator_trnid[a, 0])).name: a for a in range(sim.nu)
+                if mjm.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT}
+    table = torch.zeros(len(task.subtasks), sim.nu, 3)
+    for k, st in enumerate(task.subtasks):
+      for joint, sv in st.servo.items():
+        if joint not in joint_of:
+          raise ValueError(f"task {task.id}: sub-task {st.name!r} has a servo on {joint!r}, which no actuator drives "
+                           f"(actuated joints: {sorted(joint_of)})")
+        table[k, joint_of[joint]] = torch.tensor([sv.kp, sv.kd, sv.scale])
+    return table.to(sim.torch_device)
+
+  def servo_of(self, subtask) -> torch.Tensor:
+    """The servos [..., nu, 3] of sub-task(s) `subtask` (an int or a LongTensor of indices)."""
+    return self._servo_table[subtask]
+
+  def set_servo(self, subtask, env_ids=None, env_mask=None):
+    """Give worlds `env_ids` (or those where `env_mask`) the servos of sub-task `subtask`'s
+    primitive: an int, or a LongTensor [N] of sub-task indices (one per world) with env_mask."""
+    if isinstance(subtask, int) and not 0 <= subtask < len(self.task.subtasks):
+      raise ValueError(f"task {self.task.id}: subtask must be in [0, {len(self.task.subtasks)}), got {subtask}")
+    if not self.has_servo and env_mask is not None:
+      return  # every primitive drives motors: nothing to change inside a step
+    self.sim.set_servo(self.servo_of(subtask), env_ids=env_ids, env_mask=env_mask)
 
   # ------------------------------------------------------------------ observations
   def get_observations(self) -> TensorDict:

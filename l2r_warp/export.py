@@ -98,6 +98,14 @@ def _atomic_dir(out_dir: str, meta: dict | None, meta_name: str, prefix: str = "
     raise
 
 
+def _servo_meta(env, subtask: int | None) -> list:
+  """[nu] of [kp, kd, scale] per actuator (l2r_warp.task.Servo; [0, 0, 1]: a motor, torque =
+  gear * action), as the simulator applies them while this sub-task's primitive drives."""
+  if subtask is None:
+    return [[0.0, 0.0, 1.0]] * env.sim.nu
+  return env.servo_of(subtask).cpu().tolist()
+
+
 def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict:
   """Writes mask.onnx, angle.onnx, control.onnx and primitive.json into out_dir."""
   design, actor = alg.design, alg.get_policy()
@@ -126,6 +134,7 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
                                     "o_t at the sub-task's start"},
     "control_dt": env.dt,
     "action_range": [-1.0, 1.0],
+    "servo": _servo_meta(env, subtask),
   }
   with _atomic_dir(out_dir, meta, "primitive.json") as tmp:
     T, J, S = obs["task"].shape[-1], sim.num_locks, obs["state"].shape[-1]
@@ -154,8 +163,8 @@ def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
     "initial": sched_env.initial,
     "lockable_joints": list(sim.lockable),
     "actuators": [sim.mjm.actuator(i).name for i in range(sim.nu)],
-    "configurations": [{"subtask": p.subtask, "mask": p.mask.bool().tolist(), "angles": p.angles.tolist()}
-                       for p in sched_env.primitives],
+    "configurations": [{"subtask": p.subtask, "mask": p.mask.bool().tolist(), "angles": p.angles.tolist(),
+                        "servo": _servo_meta(e, p.subtask)} for p in sched_env.primitives],
     "scheduler_observation": {"size": int(gobs.shape[-1]), "layout": "[(x - x_map_start) / L_map, task (o_t), state "
                               "(o_s), one-hot current configuration (K), transition active]"},
     "control_inputs": {"state": int(obs["state"].shape[-1]), "task": int(obs["task"].shape[-1]),

@@ -3,7 +3,8 @@ a ReconfigEnv from the ONNX files and hierarchy.json alone (onnxruntime; no torc
 
 Every `interval` control steps: the scheduler picks configuration k from the global
 observation; a new k starts the PD transition to configuration k's locks (and the scheduler
-loop pays no other cost); then control_<k>.onnx maps (state, task, design) to the action.
+loop pays no other cost); then control_<k>.onnx maps (state, task, design) to the action, which
+the simulator reads with configuration k's servos (hierarchy.json; l2r_warp.task.Servo).
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ class OnnxHierarchy:
     self.controls = [ort.InferenceSession(os.path.join(directory, f"control_{k}.onnx")) for k in range(self.K)]
     self.masks = np.array([c["mask"] for c in self.meta["configurations"]], dtype=bool)
     self.angles = np.array([c["angles"] for c in self.meta["configurations"]], dtype=np.float32)
+    # what each control tail's actions mean per actuator (kp, kd, scale); older files: motors
+    self.servos = np.array([c.get("servo", [[0.0, 0.0, 1.0]] * len(self.meta["actuators"]))
+                            for c in self.meta["configurations"]], dtype=np.float32)
 
   def global_obs(self, obs: dict, x: np.ndarray, current: np.ndarray, transition: np.ndarray) -> np.ndarray:
     progress = ((x - self.meta["x_map_start"]) / self.meta["L_map"])[:, None]
@@ -50,6 +54,7 @@ class OnnxHierarchy:
     n = env.num_envs
     current = np.full(n, self.meta["initial"], dtype=np.int64)
     env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]))
+    env.sim.set_servo(torch.from_numpy(self.servos[current]))
     obs = {k: v.cpu().numpy() for k, v in env.get_observations().items()}
     choices = []
     for t in range(steps):
@@ -61,6 +66,7 @@ class OnnxHierarchy:
         current = np.where(switch, choice, current)
         env.start_transition(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]),
                              validate=False, env_mask=torch.from_numpy(switch).to(env.sim.torch_device))
+        env.sim.set_servo(torch.from_numpy(self.servos[current]), env_mask=torch.from_numpy(switch))
         choices.append(current.copy())
       act = self.control(current, obs)
       o, _, dones, _ = env.step(torch.from_numpy(np.clip(act, -1, 1)).to(env.sim.torch_device))
@@ -72,5 +78,6 @@ class OnnxHierarchy:
         current = np.where(done, self.meta["initial"], current)
         env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]),
                               validate=False, env_mask=torch.from_numpy(done).to(env.sim.torch_device))
+        env.sim.set_servo(torch.from_numpy(self.servos[current]), env_mask=torch.from_numpy(done))
         obs["design"] = env.get_observations()["design"].cpu().numpy()
     return np.array(choices), env.sim.qpos.cpu().numpy()

@@ -263,6 +263,7 @@ class Simulator:
     crange[np.asarray(mjm.actuator_ctrllimited, bool) == 0] = (-np.inf, np.inf)
     self.act_ctrlrange = crange
     self.act_dadr = np.zeros(mjm.nu, np.int32)
+    self.act_qadr = np.zeros(mjm.nu, np.int32)
     self.act_power = np.full(mjm.nu, np.inf, np.float32)
     joint_names = [mjm.joint(i).name for i in range(mjm.njnt)]
     unknown = sorted(set(power_limits) - set(joint_names))
@@ -272,6 +273,7 @@ class Simulator:
       if mjm.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
         jnt = int(mjm.actuator_trnid[a, 0])
         self.act_dadr[a] = mjm.jnt_dofadr[jnt]
+        self.act_qadr[a] = mjm.jnt_qposadr[jnt]
         limit = power_limits.get(joint_names[jnt])
         if limit is not None:
           if not (limit > 0 and math.isfinite(limit)):
@@ -304,7 +306,9 @@ class Simulator:
       "position": wp.array(pad(self.act_position, 1, np.int32), dtype=int),
       "dadr": wp.array(pad(self.act_dadr, 1, np.int32), dtype=int),
       "power": wp.array(pad(self.act_power, 1, np.float32), dtype=f32),
+      "qadr": wp.array(pad(self.act_qadr, 1, np.int32), dtype=int),
     }
+    self._servo = wp.zeros((N, nu), dtype=wp.vec3)  # per world and actuator: (kp, kd, scale); zeros: motor
     self._action = wp.zeros((N, nu), dtype=f32)
     self._lock_mask = wp.zeros((N, J), dtype=f32)
     self._lock_angle = wp.zeros((N, J), dtype=f32)
@@ -367,6 +371,7 @@ class Simulator:
     self.xfrc_extra = t(self._xfrc_extra)  # user forces, added to xfrc_applied every step
     self.time = t(d.time)
     self.action = t(self._action)[:, : self.nu]
+    self.servo = t(self._servo)[:, : self.nu]  # [N, nu, 3]: see set_servo
     self.lock_mask = t(self._lock_mask)[:, : self.num_locks]
     self.lock_angle = t(self._lock_angle)[:, : self.num_locks]
     self.transition_active = t(self._trans_active)
@@ -572,6 +577,24 @@ class Simulator:
     self._stage_configuration(mask, angles, env_ids, validate, env_mask)
     with self._scoped():
       launch_start_transition(self, self._world_sel, self._cfg_mask, self._cfg_angle)
+
+  def set_servo(self, servo, env_ids=None, env_mask=None):
+    """What the action means per world and actuator: `servo` [nu, 3] or [n, nu, 3] of (kp, kd,
+    scale) for worlds `env_ids` (default all), or [N, nu, 3] applied where the bool `env_mask`
+    [N] is set (no host synchronisation). kp > 0: a position servo (target scale * action, rad or
+    m); kp = 0 < kd: a velocity servo (target scale * action per s); (0, 0, *): the plain motor.
+    See kernels/lock.py."""
+    servo = torch.as_tensor(servo, device=self.torch_device, dtype=torch.float32)
+    if servo.shape[-2:] != (self.nu, 3):
+      raise ValueError(f"servo must end in shape ({self.nu}, 3) (actuators x (kp, kd, scale)), got {tuple(servo.shape)}")
+    with self._scoped():
+      if env_mask is not None:
+        sel = env_mask.to(device=self.torch_device).reshape(-1, 1, 1).bool()
+        self.servo.copy_(torch.where(sel, servo.expand(self.num_envs, -1, -1), self.servo))
+        return
+      ids = self._env_ids(env_ids)
+      self._check_ids(ids)
+      self.servo[ids] = servo.expand(ids.numel(), -1, -1) if servo.dim() == 2 else servo
 
   # ------------------------------------------------------------------ helpers
   def body_id(self, name: str) -> int:

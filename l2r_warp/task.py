@@ -142,6 +142,34 @@ class Configuration:
 
 
 @dataclasses.dataclass(frozen=True)
+class Servo:
+  """What a primitive's action in [-1, 1] means for one actuator (ours; the paper's actions are
+  motor commands, torque = gear * action). kp > 0: a position servo, torque kp (scale a - q) -
+  kd qd (N m per rad, N m s per rad; scale: the target in rad at a = 1); kp = 0 < kd: a velocity
+  servo, torque kd (scale a - qd) (scale: rad/s at a = 1). The servo runs at every physics
+  sub-step, so it holds stiff gains that a policy's motor commands at the control rate cannot:
+  on car-leg-stairs a leg PD on the motor at 25 Hz bounces the torso, the same PD as a servo
+  holds it still (RESULTS.md, session 25). Its torque is clipped to the motor's (gear * ctrl
+  range) and power-limited like the motor's."""
+
+  kp: float = 0.0
+  kd: float = 0.0
+  scale: float = 1.0
+
+  def __post_init__(self):
+    for name in ("kp", "kd", "scale"):
+      v = getattr(self, name)
+      if not (isinstance(v, (int, float)) and math.isfinite(v)):
+        raise ValueError(f"Servo.{name} must be a finite number, got {v!r}")
+    if self.kp < 0 or self.kd < 0:
+      raise ValueError(f"Servo gains must be >= 0, got kp={self.kp}, kd={self.kd}")
+    if self.kp == 0 and self.kd == 0:
+      raise ValueError("a Servo needs kp > 0 (position) or kd > 0 (velocity); leave the joint out for a motor")
+    if not self.scale > 0:
+      raise ValueError(f"Servo.scale must be > 0, got {self.scale}")
+
+
+@dataclasses.dataclass(frozen=True)
 class TerrainCurriculum:
   """A per-world terrain curriculum for training a sub-task's primitive (ours; the paper has none).
 
@@ -184,7 +212,9 @@ class SubTask:
   those joints' angles start at U(-s, s) (a rotor's phase, say, which the previous configuration
   leaves wherever it was, and which a clone would otherwise read as the time since take-off).
   All three apply to a primitive's episodes only; a hierarchy's episodes start at the map's start
-  as before."""
+  as before. `servo`: joint name -> Servo, the actuators whose actions this sub-task's primitive
+  gives as servo targets (in primitive training and evaluation, and in a hierarchy while this
+  primitive drives); the others stay motors."""
 
   name: str
   expert: Configuration
@@ -195,6 +225,7 @@ class SubTask:
   start_spread: float = 0.0
   start_yaw: float = 0.0
   start_joint_spread: Mapping[str, float] = dataclasses.field(default_factory=dict)
+  servo: Mapping[str, Servo] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,7 +12,7 @@ steps; the last flight repeats beyond L_map. Observed and simulated stairs are t
 """
 
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
-from l2r_warp.task import (Configuration, SimParams, SubTask, TaskSpec, TerminationParams, TerrainCurriculum,
+from l2r_warp.task import (Configuration, Servo, SimParams, SubTask, TaskSpec, TerminationParams, TerrainCurriculum,
                            TrainParams)
 from l2r_warp.terrain import Map, NarrowLane, Plane, Stairs
 
@@ -78,6 +78,21 @@ STAIRS_CURRICULUM = TerrainCurriculum(promote=8.0, demote=3.0, start=0.5, step=0
 # car, and the heuristic that switched to it at the riser ended there (RESULTS.md, session 13).
 STAIRS_OFFSET, STAIRS_SPREAD = -0.7, 1.8
 
+# the stair climber's actions are servo targets (ours; the car's stay motor commands): leg joints a
+# position in their +-45 deg range, wheels a speed up to +-10 rad/s (2 m/s). Stiff leg gains need
+# the servo's sub-step rate: the same PD on the motor at the 25-Hz control rate bounces the torso
+# even standing (RESULTS.md, session 25). Gains per joint: hip roll carries the torso (kp 1000),
+# hip pitch and knee less; kd keeps each one well damped in the air and on the ground.
+def climber_servo() -> dict:
+  out = {}
+  for leg in ("fl", "fr", "rl", "rr"):
+    out[f"{leg}_roll"] = Servo(kp=1000.0, kd=50.0, scale=deg(45))
+    out[f"{leg}_knee"] = Servo(kp=600.0, kd=30.0, scale=deg(45))
+    out[f"{leg}_pitch"] = Servo(kp=600.0, kd=30.0, scale=deg(45))
+    out[f"{leg}_wheel"] = Servo(kd=15.0, scale=10.0)
+  return out
+
+
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
 
 STAIRS = TaskSpec(
@@ -85,7 +100,8 @@ STAIRS = TaskSpec(
   robot=robot(),
   map=Map([Plane(100.0), Stairs(0.5, 0.4, 30), Plane(60.0), Stairs(0.5, 0.4, 28)], x_start=0.0, x_end=260.0),
   subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=STAIRS_OFFSET,
-                                                           start_spread=STAIRS_SPREAD, curriculum=STAIRS_CURRICULUM)],
+                                                           start_spread=STAIRS_SPREAD, curriculum=STAIRS_CURRICULUM,
+                                                           servo=climber_servo())],
   horizon=28.0,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),

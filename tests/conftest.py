@@ -27,20 +27,30 @@ def device():
   return "cpu"
 
 
-def car_before_first_riser(offset: float):
-  """car-leg-stairs' car (its expert configuration) at rest `offset` m from the first riser
-  (x 100; negative: before it), heading 0, in one CPU world: the stairs sub-task's start moved
-  there, without spread, curriculum or random heading."""
+def _before_first_riser(offset: float, **fields):
   import dataclasses
 
   from l2r_warp import make_env
   from tasks import get_task
-  from tasks.car_leg import CAR
 
   task = get_task("car-leg-stairs")
   subs = list(task.subtasks)
-  subs[1] = dataclasses.replace(subs[1], expert=CAR, offset=offset, start_spread=0.0, curriculum=None)
+  subs[1] = dataclasses.replace(subs[1], offset=offset, start_spread=0.0, curriculum=None, **fields)
   env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
   env.reset()
   env.set_expert_configuration(1)
   return env
+
+
+def car_before_first_riser(offset: float):
+  """car-leg-stairs' car (its expert configuration, motor commands) at rest `offset` m from the
+  first riser (x 100; negative: before it), heading 0, in one CPU world: the stairs sub-task's
+  start moved there, without spread, curriculum or random heading."""
+  from tasks.car_leg import CAR
+
+  return _before_first_riser(offset, expert=CAR, servo={})
+
+
+def climber_before_first_riser(offset: float):
+  """The same with the stair climber (its expert configuration and servos)."""
+  return _before_first_riser(offset)

@@ -15,7 +15,7 @@ from l2r_warp import make_env
 from l2r_warp.env import ReconfigEnv, quat_yaw
 from l2r_warp.task import without_start_spreads
 from tasks import get_task, list_tasks
-from tests.conftest import car_before_first_riser
+from tests.conftest import car_before_first_riser, climber_before_first_riser
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ALL = ["fly-walk-mount", "fly-walk-pit", "car-leg-stairs", "car-leg-narrow", "wheel-leg", "wheel-fly-mount",
@@ -287,6 +287,30 @@ def test_scripted_car_stops_at_rest_against_the_first_riser():
   up_z = 1 - 2 * (q[4] ** 2 + q[5] ** 2)
   assert up_z.item() > math.cos(math.radians(10))
   assert abs(quat_yaw(q[None, 3:7]).item()) < 0.05
+
+
+def test_scripted_climber_climbs_the_stairs_on_its_servos():
+  """examples/car_leg_scripted.py's stair climber (climb_stairs) on the climber's servos, from
+  rest with its front tyres against the first riser (x 99.3, the car's hand-over): one wheel at
+  a time climbs a riser's face by friction while its leg lifts it, the others hold the torso.
+  In 8 s the base has gone up 1.2 m (3 treads of 0.4) and 1.3 m along, every wheel is up at
+  least two treads (centre above 0.8 + tyre 0.2 - 0.1), upright (tilt < 45 deg), and the episode
+  has not ended. The session-13 PPO climber (motor commands) got one tread up (RESULTS.md); a leg
+  PD on the motors at the 25-Hz control rate bounces the torso even standing (session 25)."""
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import climb_stairs
+
+  env = climber_before_first_riser(-0.7)
+  x0, z0 = env.sim.qpos[0, 0].item(), env.sim.qpos[0, 2].item()
+  for i in range(int(8.0 / env.dt)):
+    _, _, dones, _ = env.step(climb_stairs(env, i))
+    assert not dones[0], f"the episode ended at step {i}"
+  q = env.sim.qpos[0]
+  assert q[0].item() - x0 > 1.3 and q[2].item() - z0 > 1.2, (q[0].item(), q[2].item())
+  wheels = env.sim.xpos[0, env._climb_bodies[0], 2]
+  assert wheels.min().item() > 0.9, wheels.tolist()
+  up_z = 1 - 2 * (q[4] ** 2 + q[5] ** 2)
+  assert up_z.item() > math.cos(math.radians(45))
 
 
 def test_legged_configuration_stands():

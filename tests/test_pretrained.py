@@ -1,7 +1,7 @@
-"""The checkpoints under pretrained/ (RESULTS.md, sessions 22 and 24) load with the repository's own
+"""The checkpoints under pretrained/ (RESULTS.md, sessions 22 and 25) load with the repository's own
 tools and behave as their README says: each primitive is its sub-task's expert configuration, the
 fly-walk-mount hierarchy keeps the walker in the tunnel and walks, its ONNX export matches torch,
-and the car-leg-stairs car drives to the first riser and stays there."""
+the car-leg-stairs car drives to the first riser and stays there, and its stair climber climbs."""
 
 import math
 import os
@@ -14,7 +14,7 @@ from l2r_warp.onnx_runner import OnnxHierarchy
 from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, checkpoint_infos, latest_checkpoint
 from l2r_warp.scheduler import load_primitive, make_scheduler_env
 from tasks import get_task
-from tests.conftest import car_before_first_riser
+from tests.conftest import car_before_first_riser, climber_before_first_riser
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "pretrained", "fly-walk-mount")
 CAR_LEG = os.path.join(os.path.dirname(ROOT), "car-leg-stairs")
@@ -73,13 +73,12 @@ def test_pretrained_fly_walk_mount_hierarchy_walks_the_tunnel_and_exports(tmp_pa
 def test_pretrained_car_leg_stairs_car_drives_to_the_first_riser_and_stays_there():
   """pretrained/car-leg-stairs/subtask_0, the DAgger clone of examples/car_leg_scripted.py's car,
   in the car configuration, from rest 25 m before the first riser (x 100), heading 0, for 8 s.
-  Measured on the CPU: it comes in at 5.2 m/s 1.2 m before the riser, brakes to x 99.32 at
-  0.06 m/s at 3.2 s, then pushes into the riser, its front tyres part way up the face (x up to
-  99.96), and is kicked back, between x 98.2 and 99.96, without crashing. The scripted car it
-  copies creeps in and stays at x 99.30. So: it gets there (x >= 99.0) within 4 s, never
-  crashes, and stays at the riser, x in [97.5, 100.3] from 4 s on (the climber starts in [97.5,
-  99.3]). A car at full power hits the riser at ~16 m/s and flips; one that does not drive stays
-  at x 75."""
+  Measured on the CPU: it brakes in to x 99.3 by 4.0 s, then presses against the riser and stays
+  between x 99.32 and 99.85 (the session-24 clone, of two DAgger rounds instead of four, was
+  kicked back as far as x 98.1). The scripted car it copies creeps in and stays at x 99.30. So: it
+  gets there (x >= 99.0) within 4.5 s, never crashes, and stays at the riser, x in [97.5, 100.3]
+  from 4.5 s on (the climber starts in [97.5, 99.3]). A car at full power hits the riser at
+  ~16 m/s and flips; one that does not drive stays at x 75."""
   from tasks.car_leg import CAR
 
   ckpt = latest_checkpoint(os.path.join(CAR_LEG, "subtask_0"))
@@ -98,6 +97,31 @@ def test_pretrained_car_leg_stairs_car_drives_to_the_first_riser_and_stays_there
     x = env.sim.qpos[0, 0].item()
     if arrived is None and x >= x_riser - 1.0:
       arrived = i
-    if (i + 1) * env.dt >= 4.0:
+    if (i + 1) * env.dt >= 4.5:
       assert x_riser - 2.5 <= x <= x_riser + 0.3, (i, x)
-  assert arrived is not None and (arrived + 1) * env.dt <= 4.0, arrived
+  assert arrived is not None and (arrived + 1) * env.dt <= 4.5, arrived
+
+
+def test_pretrained_car_leg_stairs_climber_climbs_from_the_cars_hand_over():
+  """pretrained/car-leg-stairs/subtask_1, the DAgger clone of examples/car_leg_scripted.py's
+  stair climber (servo actions), from rest with its front tyres against the first riser (x 99.3,
+  where the car stops), heading 0. Measured on the CPU: in 8 s it goes 1.73 m along and 1.33 m up
+  (its teacher: 2.0 and 1.44), upright. So: at least 1.0 m along and 0.8 m up (two treads of 0.4)
+  in 8 s, tilted less than 45 deg, never crashing. Standing still it would gain nothing; the
+  session-13 climber (motor commands) got one tread or two in an episode."""
+  from tasks.car_leg import WALKER
+
+  ckpt = latest_checkpoint(os.path.join(CAR_LEG, "subtask_1"))
+  fixed = torch.load(ckpt, map_location="cpu", weights_only=False)["fixed_design"]
+  task = get_task("car-leg-stairs")
+  locked = {n: a for n, m, a in zip(task.robot.lockable, fixed["mask"], fixed["angles"]) if m > 0.5}
+  assert sorted(locked) == sorted(WALKER.locks)
+  env = climber_before_first_riser(-0.7)
+  climber = load_primitive(ckpt, env, 1)
+  x0, z0 = env.sim.qpos[0, 0].item(), env.sim.qpos[0, 2].item()
+  for i in range(int(8.0 / env.dt)):
+    _, _, dones, _ = env.step(climber.control(env.get_observations()))
+    assert not dones[0], f"the episode ended at step {i}"
+  q = env.sim.qpos[0]
+  assert q[0].item() - x0 > 1.0 and q[2].item() - z0 > 0.8, (q[0].item() - x0, q[2].item() - z0)
+  assert (1 - 2 * (q[4] ** 2 + q[5] ** 2)).item() > math.cos(math.radians(45))

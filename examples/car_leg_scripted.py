@@ -25,7 +25,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from l2r_warp.env import ReconfigEnv, make_env, quat_yaw
+from l2r_warp.env import ReconfigEnv, make_env, quat_roll_pitch, quat_yaw
 
 TASK = "car-leg-stairs"
 LEGS = ("fl", "fr", "rl", "rr")
@@ -99,7 +99,8 @@ def _leg_lift(r: torch.Tensor) -> torch.Tensor:
 def _leg_angle(z: torch.Tensor, limit: float = math.pi / 4, iters: int = 6) -> torch.Tensor:
   """The r in [-limit, limit] with _leg_lift(r) = z (clamped to the reachable lift): Newton on a
   monotone function, from the linearised guess."""
-  z = z.clamp(_leg_lift(torch.tensor(-limit)).item(), _leg_lift(torch.tensor(limit)).item())
+  top = LINK * (math.sin(limit) + math.sin(2.0 * limit))  # _leg_lift is odd and rises on [-limit, limit]
+  z = z.clamp(-top, top)
   r = z / (3.0 * LINK)
   for _ in range(iters):
     r = (r - (_leg_lift(r) - z) / (LINK * (torch.cos(r) + 2.0 * torch.cos(2.0 * r)))).clamp(-limit, limit)
@@ -129,10 +130,7 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
                          torch.tensor([sim.body_id(f"{l}/hip") for l in LEGS], device=sim.torch_device))
   wb, hb = env._climb_bodies
   W, H = sim.xpos[:, wb], sim.xpos[:, hb]  # [N, 4, 3]
-  q = sim.qpos[:, 3:7]
-  w, x, y, z = q.unbind(1)
-  pitch = torch.asin((2.0 * (w * y - z * x)).clamp(-1.0, 1.0))  # > 0: nose down
-  roll = torch.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+  roll, pitch = quat_roll_pitch(sim.qpos[:, 3:7])  # pitch > 0: nose down
   xw, zw = W[..., 0], W[..., 2]
   g_under = torch.stack([env.ground(xw[:, i] - over) for i in range(4)], 1)  # a riser's tread: once `over` past it
   g_ahead = torch.stack([env.ground(xw[:, i] + TYRE + 0.04) for i in range(4)], 1)

@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from l2r_warp.env import ReconfigEnv, make_env, quat_yaw
+from l2r_warp.env import ReconfigEnv, make_env, quat_roll_pitch, quat_yaw
 from tasks.fly_walk import HUBS, SPIN
 
 TASK = "fly-walk-mount"
@@ -79,9 +79,7 @@ def flight(env: ReconfigEnv, pitch: float = 0.0, clearance: float = 3.0, look: f
   left = torch.tensor([1.0 if HUBS[h][1] > 0 else -1.0 for h in HUBS], device=dev)
   q, v = env.sim.qpos, env.sim.qvel
   x, z = q[:, 0], q[:, 2]
-  w, qx, qy, qz = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-  theta = torch.asin((2 * (w * qy - qz * qx)).clamp(-1, 1))
-  phi = torch.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx ** 2 + qy ** 2))
+  phi, theta = quat_roll_pitch(q[:, 3:7])
   ahead = torch.stack([env.ground(x + d) for d in range(int(look) + 1)]).amax(0)
   over = env.lowest_ceiling(x, reach)
   target = torch.minimum(ahead + clearance, over - headroom)

@@ -42,6 +42,15 @@ def quat_yaw(q: torch.Tensor) -> torch.Tensor:
   return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y ** 2 + z ** 2))
 
 
+def quat_roll_pitch(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+  """(roll about +x, > 0: left side up; pitch about +y, > 0: nose down) in rad of quaternions q
+  (w, x, y, z), one per row (ZYX Euler angles)."""
+  w, x, y, z = q.unbind(-1)
+  roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x ** 2 + y ** 2))
+  pitch = torch.asin((2 * (w * y - z * x)).clamp(-1, 1))
+  return roll, pitch
+
+
 def build_spec(task: TaskSpec) -> tuple[mujoco.MjSpec, dict, Media | None]:
   spec = mujoco.MjSpec()
   spec.modelname = task.id
@@ -370,7 +379,8 @@ class ReconfigEnv(VecEnv):
 
   def set_servo(self, subtask, env_ids=None, env_mask=None):
     """Give worlds `env_ids` (or those where `env_mask`) the servos of sub-task `subtask`'s
-    primitive: an int, or a LongTensor [N] of sub-task indices (one per world) with env_mask."""
+    primitive: an int, or a LongTensor of sub-task indices, one per world (all N with env_mask or
+    without env_ids, else one per id)."""
     if isinstance(subtask, int) and not 0 <= subtask < len(self.task.subtasks):
       raise ValueError(f"task {self.task.id}: subtask must be in [0, {len(self.task.subtasks)}), got {subtask}")
     if not self.has_servo and env_mask is not None:

@@ -264,8 +264,8 @@ class SchedulerEnv(VecEnv):
     self.episode_length_buf = torch.empty(self.num_envs, dtype=torch.long, device=dev)
     self.masks = torch.stack([p.mask for p in primitives])  # [K, J]
     self.angles = torch.stack([p.angles for p in primitives])
-    # each primitive's servos (what its actions mean), set per world with its configuration
-    self.servos = env.servo_of(torch.tensor([p.subtask for p in primitives], device=dev))  # [K, nu, 3]
+    # each primitive's sub-task: its servos (what its actions mean) go with its configuration
+    self.subtasks = torch.tensor([p.subtask for p in primitives], device=dev)  # [K]
     if not 0 <= initial < self.K:
       raise ValueError(f"initial configuration must be in [0, {self.K}), got {initial}")
     self.initial = int(initial)
@@ -282,7 +282,7 @@ class SchedulerEnv(VecEnv):
     self.episode_length_buf.zero_()
     self.last_switch_x.fill_(float("nan"))
     self.env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
-    self.env.sim.set_servo(self.servos[self.current])
+    self.env.set_servo(self.subtasks[self.current])
     self._obs = self.env.get_observations()
 
   def reset_seeded(self, seeds, per_seed: int):
@@ -306,10 +306,6 @@ class SchedulerEnv(VecEnv):
     acts = torch.stack([p.control(obs) for p in self.primitives])  # [K, N, nu]
     return acts.gather(0, self.current.view(1, -1, 1).expand(1, -1, acts.shape[-1]))[0]
 
-  def _servo(self, where: torch.Tensor) -> None:
-    if self.env.has_servo:  # else every primitive drives motors and nothing changes
-      self.env.sim.set_servo(self.servos[self.current], env_mask=where)
-
   def select(self, choice: torch.Tensor) -> torch.Tensor:
     """Apply configuration choices [N] (long); returns the bool mask of worlds that switched."""
     e = self.env
@@ -317,7 +313,7 @@ class SchedulerEnv(VecEnv):
     switch = choice != self.current
     self.current = torch.where(switch, choice, self.current)
     e.start_transition(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=switch)
-    self._servo(switch)
+    e.set_servo(self.subtasks[self.current], env_mask=switch)
     self.switches += switch.long()
     self.last_switch_x = torch.where(switch, e.sim.qpos[:, 0], self.last_switch_x)
     return switch
@@ -339,7 +335,7 @@ class SchedulerEnv(VecEnv):
       d = dones.bool()
       self.current = torch.where(d, torch.full_like(self.current, self.initial), self.current)
       e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=d)
-      self._servo(d)
+      e.set_servo(self.subtasks[self.current], env_mask=d)
       self._obs["design"] = torch.cat([e.sim.lock_mask, e.sim.lock_angle], dim=1) if J else self._obs["design"]
       if self.observer is not None:
         self.observer(dones)

@@ -113,10 +113,12 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   try:
     with torch.inference_mode():
       for _ in range(macro):
-        x_before = e.sim.qpos[:, 0].cpu()
         obs, _, dones, _ = senv.step(act(obs))
+        # where each switch was decided (select's x, before the interval ran; a host copy of qpos
+        # taken before the step would alias the live state on the CPU and give the x after it)
+        x_switch = senv.last_switch_x.cpu()
         for i in torch.nonzero(senv.last_switched.cpu() & ~finished).flatten().tolist():
-          switches[i].append(round(float(x_before[i]), 3))
+          switches[i].append(round(float(x_switch[i]), 3))
         d = dones.bool().cpu() & ~finished
         S = torch.where(d, e.last_episode_S.cpu(), S)
         finished |= d

@@ -238,7 +238,8 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   # configuration (the car) leave it at rest where it starts, and it is called once per control step
   ctl = tmp_path / "ctl.py"
   ctl.write_text("import torch\nSTEPS = []\n\ndef still(env, step):\n  STEPS.append(step)\n"
-                 "  return torch.zeros(env.num_envs, env.num_actions)\n")
+                 "  return torch.zeros(env.num_envs, env.num_actions)\n\n"
+                 "def push(env, step):\n  env.sim.qvel[:, 0] = 5.0\n  return torch.zeros(env.num_envs, env.num_actions)\n")
   from tasks import import_file
 
   r0 = evaluate(narrow, str(rd), "primitive", subtask=0, seeds=[0], controllers={0: f"{ctl}:still"}, **kw)
@@ -246,6 +247,14 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert all(abs(v) < 0.02 / r0["L_map"] for v in r0["seeds"]["0"]["S"]), r0["seeds"]["0"]["S"]  # < 2 cm from the start
   rh = evaluate(narrow, str(rd), "heuristic", seeds=[0], controllers={1: f"{ctl}:still"}, **kw)  # beside a trained one
   assert rh["controllers"] == {"1": f"{ctl}:still"} and len(rh["seeds"]["0"]["S"]) == 2
+  # a switch is recorded where it was decided: a 1-km lookahead switches every world to the lane's
+  # configuration at its first decision, at the map's start, though the lane's controller then pushes
+  # the base forward at 5 m/s for the interval (0.12 s: 0.6 m, S 0.003)
+  rp = evaluate(narrow, str(rd), "heuristic", seeds=[0], lookahead=1e3, controllers={1: f"{ctl}:push"},
+                **dict(kw, seconds=0.12))
+  assert rp["seeds"]["0"]["switches"] == [1, 1], rp["seeds"]["0"]
+  assert all(abs(xs[0] - narrow.map.x_start) < 1e-3 for xs in rp["seeds"]["0"]["switch_x"]), rp["seeds"]["0"]
+  assert all(v > 0.4 / rp["L_map"] for v in rp["seeds"]["0"]["S"]), rp["seeds"]["0"]["S"]  # it did move
   for ctls, msg in (({2: f"{ctl}:still"}, r"subtask must be in \[0, 2\)"), ({0: f"{ctl}:nothing"}, "has no callable 'nothing'"),
                     ({0: "ctl.txt:still"}, "PATH.py:NAME")):
     with pytest.raises(EvaluationError, match=msg):

@@ -12,6 +12,8 @@ servo gets the target itself) to the actuators of lockable joints, once per phys
 actuated lockable joint: |target - q| <= tol_q and |qd| <= tol_v. When all are within
 tolerance, or after `max_steps` physics steps, the new locks engage (eq_active, eq_data),
 the transition ends, `trans_ok` says whether it converged and `trans_steps` how long it ran.
+The lock angles (the design observation's) are the new configuration's from the start, as
+`set_configuration` records them: a joint left free is held at q but keeps the design's angle.
 """
 
 import warp as wp
@@ -58,7 +60,9 @@ def start_transition_kernel(
   engage_now = locked and lk_act[j] < 0
   set_lock(eq_active_out, eq_data_out, worldid, lk_eq[j], engage_now, target, lk_qpos0[j])
   lock_mask_out[worldid, j] = wp.where(engage_now, 1.0, 0.0)
-  lock_angle_out[worldid, j] = target
+  # the new configuration's angle, as set_configuration records it (a joint it leaves free is held
+  # at q during the transition, but its angle is the design's, not where the joint happens to be)
+  lock_angle_out[worldid, j] = lock_target(q, angle_in[worldid, j], lk_limited[j], rng[0], rng[1])
   # every thread of this world writes the same values
   trans_active_out[worldid] = 1
   trans_steps_out[worldid] = 0
@@ -88,7 +92,6 @@ def transition_kernel(
   trans_steps_out: wp.array[int],
   trans_ok_out: wp.array[int],
   lock_mask_out: wp.array2d[float],
-  lock_angle_out: wp.array2d[float],
   eq_active_out: wp.array2d[bool],
   eq_data_out: wp.array2d[vec12],
 ):
@@ -106,13 +109,12 @@ def transition_kernel(
   if ok == 0 and steps < max_steps:
     trans_steps_out[worldid] = steps + 1
     return
-  # engage the new configuration
+  # engage the new configuration (its angles were recorded when the transition started)
   for j in range(nlock):
     locked = trans_mask_in[worldid, j] > 0.5
     target = trans_target_in[worldid, j]
     set_lock(eq_active_out, eq_data_out, worldid, lk_eq[j], locked, target, lk_qpos0[j])
     lock_mask_out[worldid, j] = wp.where(locked, 1.0, 0.0)
-    lock_angle_out[worldid, j] = target
   trans_active_out[worldid] = 0
   trans_ok_out[worldid] = ok
 
@@ -141,7 +143,6 @@ def launch_transition(sim):
       sim._trans_mask, sim._trans_target, sim.d.qpos, sim.d.qvel,
     ],
     outputs=[
-      sim._trans_active, sim._trans_steps, sim._trans_ok, sim._lock_mask, sim._lock_angle,
-      sim.d.eq_active, sim.m.eq_data,
+      sim._trans_active, sim._trans_steps, sim._trans_ok, sim._lock_mask, sim.d.eq_active, sim.m.eq_data,
     ],
   )

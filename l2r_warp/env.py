@@ -143,7 +143,7 @@ class ReconfigEnv(VecEnv):
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
     # the hinges' angle features, in qpos order: q of a hinge with limits; (sin q, cos q) of one
-    # without (task.obs.joint_angles "sincos"), or q as is ("raw")
+    # without (task.obs.joint_angles "sincos"), none of one without ("omit"), or q as is ("raw")
     self.obs_joint_angles = o.joint_angles
     unlimited = [int(sim.mjm.jnt_qposadr[j]) - 7 for j in range(1, sim.mjm.njnt) if not _hinge_limited(sim.mjm, j)]
     self._unlimited_q = torch.tensor(unlimited, device=dev, dtype=torch.long)
@@ -154,6 +154,10 @@ class ReconfigEnv(VecEnv):
       for i in range(nh):
         order += [nh + unlimited.index(i), nh + nu + unlimited.index(i)] if i in unlimited else [i]
       self._angle_order = torch.tensor(order, device=dev, dtype=torch.long)
+    self._omit = o.joint_angles == "omit" and bool(unlimited)
+    if self._omit:
+      keep = [i for i in range(sim.mjm.nq - 7) if i not in unlimited]
+      self._angle_keep = torch.tensor(keep, device=dev, dtype=torch.long)
     self._hinge_v = torch.arange(6, sim.mjm.nv, device=dev)
     self._qpos0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32)
     self._act_dof = torch.as_tensor(sim.act_dadr, device=dev, dtype=torch.long)
@@ -401,11 +405,13 @@ class ReconfigEnv(VecEnv):
     lin = _quat_rotate_inv(quat, qvel[:, :3])
     height = pos[:, 2] - self.ground(pos[:, 0])
     state = torch.cat([height[:, None], quat, lin, qvel[:, 3:6], self._angle_features(qpos), qvel[:, self._hinge_v]], dim=1)
-    design = torch.cat([sim.lock_mask, sim.lock_angle], dim=1)
+    design = sim.design_obs()
     return TensorDict({"task": terrain, "design": design, "state": state}, batch_size=[self.num_envs], device=sim.torch_device)
 
   def _angle_features(self, qpos: torch.Tensor) -> torch.Tensor:
     q = qpos[:, self._hinge_q]
+    if self._omit:
+      return q[:, self._angle_keep]
     if not self._sincos:
       return q
     u = q[:, self._unlimited_q]

@@ -122,10 +122,10 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
       "task": {"size": int(obs["task"].shape[-1]), "layout": "ground, ceiling, water surface minus base z at "
                f"x + {env.task.obs.spacing} * k - {env.task.obs.behind}, k < {env.task.obs.count}; clipped to "
                f"+-{env.task.obs.clip}"},
-      "design": {"size": int(obs["design"].shape[-1]), "layout": "lock mask [J] then lock angles [J]"},
+      "design": {"size": int(obs["design"].shape[-1]), "layout": "lock mask [J] then lock angles [J], unlimited hinges' wrapped into [-pi, pi)"},
       "state": {"size": int(obs["state"].shape[-1]), "layout": "height above ground, base quat (w,x,y,z), base-frame "
                 "linear velocity, angular velocity, hinge angles (qpos order: q of a hinge with limits; of one "
-                "without, (sin q, cos q) if joint_angles is sincos, else q), hinge qvel",
+                "without, (sin q, cos q) if joint_angles is sincos, nothing if omit, else q), hinge qvel",
                 "joint_angles": env.obs_joint_angles},
       "control_input_order": list(actor.obs_groups),
     },
@@ -169,7 +169,7 @@ def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
                               "(o_s), one-hot current configuration (K), transition active]"},
     "control_inputs": {"state": int(obs["state"].shape[-1]), "task": int(obs["task"].shape[-1]),
                        "design": int(obs["design"].shape[-1])},
-    "joint_angles": e.obs_joint_angles,  # the state's hinges without limits: "sincos" or "raw" (primitive.json)
+    "joint_angles": e.obs_joint_angles,  # the state's hinges without limits: "raw", "sincos" or "omit" (primitive.json)
     "x_map_start": e.x_map_start,
     "L_map": e.L_map,
     "control_dt": e.dt,

@@ -336,7 +336,7 @@ class SchedulerEnv(VecEnv):
       self.current = torch.where(d, torch.full_like(self.current, self.initial), self.current)
       e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=d)
       e.set_servo(self.subtasks[self.current], env_mask=d)
-      self._obs["design"] = torch.cat([e.sim.lock_mask, e.sim.lock_angle], dim=1) if J else self._obs["design"]
+      self._obs["design"] = e.sim.design_obs() if J else self._obs["design"]
       if self.observer is not None:
         self.observer(dones)
       alive = ~done_any

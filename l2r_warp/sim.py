@@ -385,6 +385,7 @@ class Simulator:
     self._reset_mask_t = t(self._reset_mask)
     self.body_rootid = torch.as_tensor(self.mjm.body_rootid, device=self.torch_device, dtype=torch.long)
     self._touched_t = t(self._touched)
+    self._lock_unlimited_t = torch.as_tensor(self.lock_limited[: self.num_locks] == 0, device=self.torch_device)
 
   # ------------------------------------------------------------------ physics
   def _passive(self, m, d):
@@ -595,6 +596,15 @@ class Simulator:
       ids = self._env_ids(env_ids)
       self._check_ids(ids)
       self.servo[ids] = servo.expand(ids.numel(), -1, -1) if servo.dim() == 2 else servo
+
+  def design_obs(self) -> torch.Tensor:
+    """The configuration as the policy observes it, [N, 2J]: lock mask, then lock angles, those of
+    unlimited hinges (wheels, rotor hubs) wrapped into [-pi, pi). A lock on such a joint engages at
+    the turn nearest its position (hundreds of rad after a drive), but the design is the angle mod
+    2 pi, the same at the episode's start as after a switch."""
+    a = self.lock_angle
+    wrapped = torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+    return torch.cat([self.lock_mask, torch.where(self._lock_unlimited_t, wrapped, a)], dim=1)
 
   # ------------------------------------------------------------------ helpers
   def body_id(self, name: str) -> int:

@@ -108,7 +108,8 @@ class ObsParams:
   # q, cos q), bounded, so a policy reads its angle mod 2 pi and not how long it has turned. Raw is the
   # default because it measured better: by the same recipe, a sincos drone clone's actions were on
   # average 3-6x further from its teacher's (RESULTS.md, session 19). Checkpoints record theirs
-  # (`obs_joint_angles` in infos).
+  # (`obs_joint_angles` in infos). "omit" leaves them out: a round wheel's angle carries nothing, and
+  # a wheel that has turned for 100 m reads as no wheel in a policy's training does (car-leg-stairs).
   joint_angles: str = "raw"
 
   def __post_init__(self):
@@ -116,11 +117,11 @@ class ObsParams:
       raise ValueError(f"obs joint_angles must be one of {list(JOINT_ANGLE_MODES)}, got {self.joint_angles!r}")
 
 
-JOINT_ANGLE_MODES = ("raw", "sincos")
+JOINT_ANGLE_MODES = ("raw", "sincos", "omit")
 
 
 def with_joint_angles(task: "TaskSpec", mode: str) -> "TaskSpec":
-  """`task` with its state observing the hinges without limits as `mode` ("raw" or "sincos")."""
+  """`task` with its state observing the hinges without limits as `mode` (JOINT_ANGLE_MODES)."""
   return task if task.obs.joint_angles == mode else dataclasses.replace(task, obs=dataclasses.replace(task.obs, joint_angles=mode))
 
 

@@ -83,6 +83,19 @@ def test_lock_angle_is_clamped_and_unlimited_joint_locks_nearest_turn(arm_sim):
   assert sim.lock_angle[0, 0].item() == pytest.approx(math.pi / 2, abs=1e-6)  # range is +-90 deg
   # the wrist is unlimited and has turned twice: it locks at 0.2 + 4 pi, not at 0.2
   assert sim.lock_angle[0, 1].item() == pytest.approx(4 * math.pi + 0.2, abs=1e-5)
+  # the policy observes the design: the unlimited wrist's angle mod 2 pi, in [-pi, pi)
+  assert sim.design_obs()[0].tolist() == pytest.approx([1.0, 1.0, math.pi / 2, 0.2], abs=1e-5)
+  # a transition that frees the turned wrist records the new configuration's angle for it (the
+  # turn nearest its position, 4 pi - 0.3), not where it is (4 pi + 0.1); observed, -0.3
+  sim.start_transition(torch.tensor([[True, False]] * 4), torch.tensor([[0.4, -0.3]] * 4))
+  assert sim.lock_angle[0].tolist() == pytest.approx([0.4, 4 * math.pi - 0.3], abs=1e-5)
+  assert sim.design_obs()[0].tolist() == pytest.approx([0.0, 0.0, 0.4, -0.3], abs=1e-5)
+  for _ in range(1000):  # until the hinge's PD converges and its lock engages; the wrist swings
+    if not bool(sim.transition_active.any()):
+      break
+    sim.step()
+  assert sim.transition_active.tolist() == [0] * 4 and abs(sim.qpos[0, 1].item() - (4 * math.pi + 0.1)) > 1e-3
+  assert sim.design_obs()[0].tolist() == pytest.approx([1.0, 0.0, 0.4, -0.3], abs=1e-5)
 
 
 def test_configuration_for_a_subset_and_reset_keeps_it(arm_sim):

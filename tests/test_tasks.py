@@ -103,8 +103,10 @@ def test_env_contract(task_id):
   assert set(obs.keys()) == {"task", "design", "state"}
   assert obs["task"].shape == (2, 3 * K)
   assert obs["design"].shape == (2, 2 * J)
-  assert env.obs_joint_angles == "raw"  # the default: every hinge angle as it is
-  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + (sim.mjm.nq - 7) + (sim.mjm.nv - 6))
+  assert env.obs_joint_angles == task.obs.joint_angles  # the task's (default raw: every hinge angle as it is)
+  n_unl = sum(1 for j in range(1, sim.mjm.njnt) if not sim.mjm.jnt_limited[j])  # hinges without limits
+  n_angles = (sim.mjm.nq - 7) + {"raw": 0, "sincos": n_unl, "omit": -n_unl}[env.obs_joint_angles]
+  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + n_angles + (sim.mjm.nv - 6))
   assert env.num_actions == sim.nu and env.max_episode_length == round(task.horizon / env.dt)
   assert J == len(task.robot.lockable)
 
@@ -140,11 +142,13 @@ def test_env_contract(task_id):
 def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():
   """ObsParams.joint_angles "sincos": a wheel's angle q enters the state as
   (sin q, cos q) in its place among the hinge angles, so q + 2 pi k reads as q, and q + pi does
-  not; a hinge with limits, and every hinge under "raw" (the default), is q as is."""
+  not; a hinge with limits, and every hinge under "raw" (the default), is q as is. Under "omit"
+  the wheels are left out, the hinges with limits keep their order, and no turn shows."""
   from l2r_warp.task import ObsParams, with_joint_angles
 
   task = get_task("car-leg-narrow")
   env, raw = make_env(with_joint_angles(task, "sincos"), 2, device="cpu"), make_env(task, 2, device="cpu")
+  omit = make_env(with_joint_angles(task, "omit"), 2, device="cpu")
   mjm = env.sim.mjm
   wheels = [int(mjm.jnt_qposadr[j]) for j in range(1, mjm.njnt) if not mjm.jnt_limited[j]]
   assert len(wheels) == 4 and env.obs_joint_angles == "sincos" and raw.obs_joint_angles == "raw"
@@ -154,9 +158,14 @@ def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():
   turns = torch.tensor([1.0, -3.0, 2.0, 5.0]) * 2 * math.pi
   q[1, wheels] += turns  # world 1: each wheel some whole turns on
   qvel = torch.zeros(2, mjm.nv)
-  for e in (env, raw):
+  for e in (env, raw, omit):
     e.sim.reset(qpos=q, qvel=qvel, validate=False)
   state, state_raw = env.get_observations()["state"], raw.get_observations()["state"]
+  state_omit = omit.get_observations()["state"]
+  limited = [a for a in range(7, mjm.nq) if a not in wheels]
+  assert state_omit.shape[-1] == state_raw.shape[-1] - 4
+  assert torch.equal(state_omit[:, 11:11 + len(limited)], q[:, limited])
+  assert torch.equal(state_omit[1, 11:11 + len(limited)], state_omit[0, 11:11 + len(limited)])  # no turn shows
   assert state.shape[-1] == state_raw.shape[-1] + 4
   expect = []
   for a in range(7, mjm.nq):
@@ -170,7 +179,7 @@ def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():
   env.sim.reset(qpos=q, qvel=qvel, validate=False)
   s = env.get_observations()["state"]
   assert ((s[1] - s[0]).abs() > 1.0).sum() >= 4
-  with pytest.raises(ValueError, match="joint_angles must be one of \\['raw', 'sincos'\\], got 'deg'"):
+  with pytest.raises(ValueError, match="joint_angles must be one of \\['raw', 'sincos', 'omit'\\], got 'deg'"):
     ObsParams(joint_angles="deg")
 
 

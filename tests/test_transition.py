@@ -52,6 +52,9 @@ def test_transition_reaches_target_and_locks():
   q = sim.qpos[0]
   assert abs(q[0].item() - 0.8) <= 0.02 and abs(q[1].item() - 0.3) <= 0.02
   assert sim.lock_mask[0].tolist() == [1.0, 0.0, 1.0]
+  # the lock angles (the design observation's) are the new configuration's: j2, held at 0.3 while
+  # the others moved, keeps its designed 0.0
+  assert sim.lock_angle[0].tolist() == pytest.approx([0.8, 0.0, -0.5], abs=1e-6)
   # locked now: j1 holds against full command, j2 (free) moves with the policy again
   for _ in range(100):
     sim.step(torch.ones(2, 2))

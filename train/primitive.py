@@ -19,6 +19,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 def build_parser() -> argparse.ArgumentParser:
   from l2r_warp.cli import add_common, non_negative_float, positive, positive_float
+  from l2r_warp.task import JOINT_ANGLE_MODES
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_common(p)
@@ -60,8 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
                  help="with --init-controller: std of the Gaussian noise (action units) added to the actions every "
                       "round executes (default 0.2; DART-style, so the labels cover the states next to the path)")
-  p.add_argument("--joint-angles", choices=("raw", "sincos"), default=None,
-                 help="how the state observes hinges without limits (wheels, rotors): raw, q; sincos, (sin q, cos q) "
+  p.add_argument("--joint-angles", choices=JOINT_ANGLE_MODES, default=None,
+                 help="how the state observes hinges without limits (wheels, rotors): raw, q; sincos, (sin q, cos q); "
+                      "omit, not at all "
                       "(bounded; a hierarchy needs all its primitives in one layout); default: the task's "
                       "(ObsParams.joint_angles, raw), with --resume the checkpoint's")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")

@@ -12,8 +12,8 @@ steps; the last flight repeats beyond L_map. Observed and simulated stairs are t
 """
 
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
-from l2r_warp.task import (Configuration, Servo, SimParams, SubTask, TaskSpec, TerminationParams, TerrainCurriculum,
-                           TrainParams)
+from l2r_warp.task import (Configuration, ObsParams, Servo, SimParams, SubTask, TaskSpec, TerminationParams,
+                           TerrainCurriculum, TrainParams)
 from l2r_warp.terrain import Map, NarrowLane, Plane, Stairs
 
 TIRE_R = 0.2
@@ -104,6 +104,11 @@ STAIRS = TaskSpec(
                                                            servo=climber_servo())],
   horizon=28.0,
   sim=SIM,
+  # the state leaves the wheels' angles out: from the map's start they have turned ~500 rad by the
+  # riser, where the primitives' episodes (from 25 m before it, or at it) start them at 0, and raw
+  # angles that far out of their training made both clones stand still after the switch
+  # (RESULTS.md, session 26)
+  obs=ObsParams(joint_angles="omit"),
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
   termination=TerminationParams(max_tilt=1.2 * 3.14159265 / 2, min_height=-1.0, max_height=10.0),
   start_yaw=deg(18),

@@ -1,7 +1,8 @@
-"""The checkpoints under pretrained/ (RESULTS.md, sessions 22 and 25) load with the repository's own
+"""The checkpoints under pretrained/ (RESULTS.md, sessions 22 and 26) load with the repository's own
 tools and behave as their README says: each primitive is its sub-task's expert configuration, the
 fly-walk-mount hierarchy keeps the walker in the tunnel and walks, its ONNX export matches torch,
-the car-leg-stairs car drives to the first riser and stays there, and its stair climber climbs."""
+the car-leg-stairs car drives to the first riser and stays there, and its stair climber climbs
+after the car hands over."""
 
 import math
 import os
@@ -73,9 +74,10 @@ def test_pretrained_fly_walk_mount_hierarchy_walks_the_tunnel_and_exports(tmp_pa
 def test_pretrained_car_leg_stairs_car_drives_to_the_first_riser_and_stays_there():
   """pretrained/car-leg-stairs/subtask_0, the DAgger clone of examples/car_leg_scripted.py's car,
   in the car configuration, from rest 25 m before the first riser (x 100), heading 0, for 8 s.
-  Measured on the CPU: it brakes in to x 99.3 by 4.0 s, then presses against the riser and stays
-  between x 99.32 and 99.85 (the session-24 clone, of two DAgger rounds instead of four, was
-  kicked back as far as x 98.1). The scripted car it copies creeps in and stays at x 99.30. So: it
+  Measured on the CPU: it is at x 99 by 2.9 s and stays between x 98.93 and 99.27 from 4.0 s on
+  (the session-25 clone, which observed the wheels' angles, stayed between 99.32 and 99.85; the
+  session-24 one, of two DAgger rounds instead of four, was kicked back as far as x 98.1). The
+  scripted car it copies creeps in and stays at x 99.30. So: it
   gets there (x >= 99.0) within 4.5 s, never crashes, and stays at the riser, x in [97.5, 100.3]
   from 4.5 s on (the climber starts in [97.5, 99.3]). A car at full power hits the riser at
   ~16 m/s and flips; one that does not drive stays at x 75."""
@@ -103,25 +105,48 @@ def test_pretrained_car_leg_stairs_car_drives_to_the_first_riser_and_stays_there
 
 
 def test_pretrained_car_leg_stairs_climber_climbs_from_the_cars_hand_over():
-  """pretrained/car-leg-stairs/subtask_1, the DAgger clone of examples/car_leg_scripted.py's
-  stair climber (servo actions), from rest with its front tyres against the first riser (x 99.3,
-  where the car stops), heading 0. Measured on the CPU: in 8 s it goes 1.73 m along and 1.33 m up
-  (its teacher: 2.0 and 1.44), upright. So: at least 1.0 m along and 0.8 m up (two treads of 0.4)
-  in 8 s, tilted less than 45 deg, never crashing. Standing still it would gain nothing; the
-  session-13 climber (motor commands) got one tread or two in an episode."""
-  from tasks.car_leg import WALKER
+  """pretrained/car-leg-stairs: the car, then the stair climber, switched by the task's heuristic
+  rule (the climber once x + 2 m reaches its sub-task's start, x 99.3) through SchedulerEnv's
+  transition, at one decision per second. The car starts at rest 25 m before the first riser
+  (x 100) with its wheels turned 80 times (~500 rad, as they have by the riser from the map's
+  start; a round wheel's angle changes nothing physical). Measured on the CPU: the car hands over at
+  x 99.23, and 8 s later the climber is 2.18 m past x 99.3 and 1.43 m up, upright (from the map's
+  start, the task's heuristic over the same two switches at x 99.08, and 10 s later they are 2.5 m
+  past it, 1.7 m up).
+  So: one switch, at x in [97.3, 99.6]; 8 s after it at least 1.0 m past x 99.3 and 0.8 m (two
+  treads of 0.4) above the base's height at the switch, tilted less than 45 deg, never crashing.
+  The session-25 clones (wheel angles in the state; the design observation showing the free
+  wheels' ~500 rad after a transition) stood still at the riser after this switch."""
+  from l2r_warp.scheduler import SchedulerEnv
+  from tasks.car_leg import CAR, WALKER
 
-  ckpt = latest_checkpoint(os.path.join(CAR_LEG, "subtask_1"))
-  fixed = torch.load(ckpt, map_location="cpu", weights_only=False)["fixed_design"]
   task = get_task("car-leg-stairs")
-  locked = {n: a for n, m, a in zip(task.robot.lockable, fixed["mask"], fixed["angles"]) if m > 0.5}
-  assert sorted(locked) == sorted(WALKER.locks)
-  env = climber_before_first_riser(-0.7)
-  climber = load_primitive(ckpt, env, 1)
-  x0, z0 = env.sim.qpos[0, 0].item(), env.sim.qpos[0, 2].item()
-  for i in range(int(8.0 / env.dt)):
-    _, _, dones, _ = env.step(climber.control(env.get_observations()))
-    assert not dones[0], f"the episode ended at step {i}"
+  ckpts = [latest_checkpoint(os.path.join(CAR_LEG, f"subtask_{k}")) for k in (0, 1)]
+  for ckpt, expert in zip(ckpts, (CAR, WALKER)):
+    fixed = torch.load(ckpt, map_location="cpu", weights_only=False)["fixed_design"]
+    locked = {n: a for n, m, a in zip(task.robot.lockable, fixed["mask"], fixed["angles"]) if m > 0.5}
+    assert sorted(locked) == sorted(expert.locks) and all(abs(a - expert.locks[n]) < 1e-6 for n, a in locked.items())
+  env = climber_before_first_riser(-25.0)  # the climber's servos for sub-task 1; the car's are motors
+  senv = SchedulerEnv(env, [load_primitive(ckpts[0], env, 0), load_primitive(ckpts[1], env, 1)], initial=0)
+  mjm = env.sim.mjm
+  wheels = [int(mjm.jnt_qposadr[j]) for j in range(1, mjm.njnt) if not mjm.jnt_limited[j]]
+  q = env.sim.qpos.clone()
+  q[:, wheels] += 80 * 2 * math.pi
+  env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel))
+  senv._begin()
+  x_start = task.map.segment_starts()[1][0] + task.subtasks[1].offset  # 99.3
+  switches, after = [], None
+  for t in range(16):
+    x = env.sim.qpos[0, 0]
+    _, _, dones, _ = senv.step(((x + task.scheduler.lookahead >= x_start).float()).view(1, 1))
+    assert not dones[0], f"the episode ended at decision {t}"
+    if bool(senv.last_switched[0]):
+      switches.append(float(senv.last_switch_x[0]))
+      z_switch, after = env.sim.qpos[0, 2].item(), t
+    if after is not None and t - after == 8:
+      break
+  assert len(switches) == 1 and x_start - 2.0 <= switches[0] <= x_start + 0.3, switches
   q = env.sim.qpos[0]
-  assert q[0].item() - x0 > 1.0 and q[2].item() - z0 > 0.8, (q[0].item() - x0, q[2].item() - z0)
+  assert after is not None and t - after == 8, (after, t)
+  assert q[0].item() - x_start > 1.0 and q[2].item() - z_switch > 0.8, (q[0].item() - x_start, q[2].item() - z_switch)
   assert (1 - 2 * (q[4] ** 2 + q[5] ** 2)).item() > math.cos(math.radians(45))

@@ -332,11 +332,11 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode != 0 and "does not fit this run's network" in res.stderr, res.stderr[-3000:]
   assert "(256,)" in res.stderr and "(1024,)" in res.stderr and "Traceback" not in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
-  # and one of the other observation layout (the wheels' raw angles by default; --joint-angles sincos)
-  assert torch.load(out / "model_0.pt", map_location="cpu", weights_only=False)["infos"]["obs_joint_angles"] == "raw"
+  # and one of the other observation layout (the task's leaves the wheels' angles out; --joint-angles sincos)
+  assert torch.load(out / "model_0.pt", map_location="cpu", weights_only=False)["infos"]["obs_joint_angles"] == "omit"
   res = subprocess.run(cmd + ["--resume", "--joint-angles", "sincos"], capture_output=True, text=True, env=env,
                        timeout=900)
-  assert res.returncode != 0 and "as 'raw', not --joint-angles sincos" in res.stderr, res.stderr[-3000:]
+  assert res.returncode != 0 and "as 'omit', not --joint-angles sincos" in res.stderr, res.stderr[-3000:]
   assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
   two = [*cmd[:4], "--num-envs", "2", *cmd[6:]]
   res = subprocess.run(two + ["--resume", "--action-std", "0.3", "--lr-schedule", "fixed", "--learning-rate", "1e-4"],

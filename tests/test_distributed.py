@@ -38,11 +38,15 @@ def test_two_gloo_ranks_hold_identical_parameters(tmp_path):
   assert out.count("[primitive] car-leg-narrow sub-task") == 2  # rank 0's summary only
   # the whole pipeline under torchrun, with sub-task 1 a copy of sub-task 0 (--copy): rank 0
   # copies it once, and both ranks then train the scheduler over the two primitives
+  # the scheduler's default start is the heuristic's warm start (each rank fits its own worlds'
+  # decisions; learn() then broadcasts rank 0's parameters)
   out = _torchrun("pipeline.py", *common, "--copy", "1=0", "--interval", "3", "--num-steps-per-env", "2",
+                  "--scheduler-init-decisions", "2",
                   "--log-dir", str(tmp_path), "--run-name", "p")
   run = tmp_path / "car-leg-narrow" / "p"
   assert out.count("[primitive] car-leg-narrow sub-task") == 1 and out.count("a copy of sub-task 0 (--copy)") == 1, out[-3000:]
   assert (run / "subtask_1" / "model_1.pt").read_bytes() == (run / "subtask_0" / "model_1.pt").read_bytes()
   assert "[scheduler] rank 0: parameters identical on 2 ranks" in out and "[scheduler] rank 1: parameters identical" in out
-  assert (run / "scheduler" / "model_1.pt").exists()
+  assert (run / "scheduler" / "model_1.pt").exists() and (run / "scheduler" / "warm_start.json").exists()
+  assert out.count("[scheduler] warm start from the heuristic") == 2, out[-3000:]  # one per rank
   assert out.count("[scheduler] car-leg-narrow:") == 1

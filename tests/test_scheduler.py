@@ -326,8 +326,8 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "positive integer" in res.stderr
   for flags, msg in ((["--init", "heuristic", "--resume"], "--resume continues one"),
-                     (["--init-decisions", "3"], "needs --init heuristic"),
-                     (["--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic")):
+                     (["--init", "uniform", "--init-decisions", "3"], "needs --init heuristic (got uniform)"),
+                     (["--resume", "--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic")):
     res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
                           "--primitives", str(tmp_path), *flags], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and msg in res.stderr, res.stderr
@@ -335,9 +335,27 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
                         "--policy", str(tmp_path), "--controller", "x.py:f", "--json", str(tmp_path / "e.json")],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "--controller is given as SUBTASK=PATH.py:NAME, got 'x.py:f'" in res.stderr, res.stderr
-  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--scheduler-init-decisions", "3"],
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--scheduler-init", "uniform",
+                        "--scheduler-init-decisions", "3"],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "--scheduler-init-decisions 3 needs --scheduler-init heuristic" in res.stderr, res.stderr
+
+
+def test_scheduler_init_defaults_to_the_heuristic_warm_start():
+  """--init unset: a new scheduler starts from the heuristic's warm start (it beat the uniform start
+  in both GPU runs that had either, RESULTS.md), --resume continues its checkpoint (no warm start),
+  and the paper's uniform start is --init uniform. train/pipeline.py resolves --scheduler-init alike."""
+  sys.path.insert(0, os.path.join(ROOT, "train"))
+  import scheduler as sched_cli
+
+  def resolved(*flags):
+    p = sched_cli.build_parser()
+    args = p.parse_args(["--task", "car-leg-narrow", "--primitives", "x", *flags])
+    sched_cli.check_init_args(p, args)
+    return args.init
+
+  assert resolved() == "heuristic" and resolved("--resume") == "uniform"
+  assert resolved("--init", "uniform") == "uniform" and resolved("--init-lookahead", "3") == "heuristic"
 
 
 def test_checkpoints_keep_their_joint_angle_layout(tmp_path):

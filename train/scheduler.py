@@ -36,10 +36,11 @@ def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
   """The scheduler's first policy; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
   from l2r_warp.cli import positive, positive_float
 
-  p.add_argument(f"--{prefix}init", dest="init", choices=["uniform", "heuristic"], default="uniform",
-                 help="the scheduler's first policy: uniform (the paper's: every choice equally likely) or "
-                      "heuristic (a warm start: behaviour cloning of the heuristic scheduler's choices and a "
-                      "critic fitted to its returns, before PPO)")
+  p.add_argument(f"--{prefix}init", dest="init", choices=["uniform", "heuristic"], default=None,
+                 help="the scheduler's first policy: heuristic (the default, not in the paper: behaviour "
+                      "cloning of the heuristic scheduler's choices and a critic fitted to its returns, before "
+                      "PPO) or uniform (the paper's: every choice equally likely); with --resume, the default "
+                      "is the checkpoint's policy")
   p.add_argument(f"--{prefix}init-decisions", dest="init_decisions", type=positive, default=None,
                  help="with --init heuristic: decisions (per world) of the heuristic to learn from "
                       "(default: one episode)")
@@ -48,7 +49,11 @@ def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
 
 
 def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
-  if args.init == "heuristic" and getattr(args, "resume", False):
+  """Checks the init flags and resolves --init's default: heuristic for a new scheduler (both GPU runs
+  that compared them: RESULTS.md sessions 13 and 22), none with --resume (it continues a checkpoint)."""
+  if args.init is None:
+    args.init = "uniform" if getattr(args, "resume", False) else "heuristic"
+  elif args.init == "heuristic" and getattr(args, "resume", False):
     p.error(f"--{prefix}init heuristic starts a new scheduler and --resume continues one: pass one of them")
   for flag, value in (("init-decisions", args.init_decisions), ("init-lookahead", args.init_lookahead)):
     if value is not None and args.init != "heuristic":

@@ -122,6 +122,10 @@ NARROW = TaskSpec(
   subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0)],
   horizon=20.0,
   sim=SIM,
+  # the wheels' angles stay out of the state, as on the stairs: by the lane (195 m from the map's
+  # start) they have turned ~975 rad, where the lane primitive's episodes (3 m before it) start them
+  # at 0, and raw angles that far out of training stalled the stairs clones after the switch
+  obs=ObsParams(joint_angles="omit"),
   train=TrainParams(learning_rate=4e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
   termination=TerminationParams(min_height=-1.0, max_height=10.0),
   start_yaw=deg(18),

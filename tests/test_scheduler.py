@@ -421,7 +421,7 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
     last = [m for m in policy.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
     last.bias.copy_(torch.tensor([0.0, 5.0]))
   meta = export_hierarchy(s, policy, str(tmp_path / "hier"))
-  assert meta["K"] == 2 and meta["interval"] == 3 and meta["joint_angles"] == "raw"
+  assert meta["K"] == 2 and meta["interval"] == 3 and meta["joint_angles"] == "omit"  # car-leg-narrow's
   h = OnnxHierarchy(str(tmp_path / "hier"))
 
   gobs = s.get_observations()
@@ -450,7 +450,7 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
   np.testing.assert_allclose(qpos, ref_env.env.sim.qpos.numpy(), atol=1e-3)
   from l2r_warp.task import with_joint_angles
 
-  with pytest.raises(ValueError, match="as 'raw', the env as 'sincos'"):  # an env of the other state layout
+  with pytest.raises(ValueError, match="as 'omit', the env as 'sincos'"):  # an env of the other state layout
     h.rollout(make_env(with_joint_angles(onnx_env.task, "sincos"), 2, device="cpu"), steps=1)
 
 

@@ -147,7 +147,7 @@ def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():
   from l2r_warp.task import ObsParams, with_joint_angles
 
   task = get_task("car-leg-narrow")
-  env, raw = make_env(with_joint_angles(task, "sincos"), 2, device="cpu"), make_env(task, 2, device="cpu")
+  env, raw = make_env(with_joint_angles(task, "sincos"), 2, device="cpu"), make_env(with_joint_angles(task, "raw"), 2, device="cpu")
   omit = make_env(with_joint_angles(task, "omit"), 2, device="cpu")
   mjm = env.sim.mjm
   wheels = [int(mjm.jnt_qposadr[j]) for j in range(1, mjm.njnt) if not mjm.jnt_limited[j]]

@@ -52,6 +52,17 @@ def positive_float(v: str) -> float:
   return fv
 
 
+def unit_float(v: str) -> float:
+  """A probability: a number in [0, 1]."""
+  try:
+    fv = float(v)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {v!r}") from None
+  if not 0 <= fv <= 1:
+    raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {v}")
+  return fv
+
+
 def non_negative_float(v: str) -> float:
   try:
     fv = float(v)

@@ -271,6 +271,8 @@ class SchedulerEnv(VecEnv):
     self.initial = int(initial)
     self.current = torch.empty(self.num_envs, dtype=torch.long, device=dev)  # these four: set by _begin
     self.switches = torch.empty(self.num_envs, dtype=torch.long, device=dev)
+    # switches of each world's last finished episode (the training log's /switches; 0 until one ends)
+    self.last_episode_switches = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
     self.last_switch_x = torch.empty(self.num_envs, device=dev)
     self.observer = None  # optional callable(dones) after every control step (evaluate.py --video)
     self._begin()
@@ -345,9 +347,12 @@ class SchedulerEnv(VecEnv):
       done_any |= d
     self.episode_length_buf += 1
     self.episode_length_buf.masked_fill_(done_any, 0)
+    self.last_episode_switches = torch.where(done_any, self.switches, self.last_episode_switches)
     self.switches.masked_fill_(done_any, 0)
     log = dict(extras.get("log", {}))
-    log["/switches"] = self.switches.float().mean()
+    # per finished episode, as /S_last_episode: the running count of the episodes under way rises
+    # through an episode (worlds that start together read ~0 early on and the most at the end)
+    log["/switches"] = self.last_episode_switches.float().mean()
     log["/switch_rate"] = switch.float().mean()
     return self.get_observations(), total, done_any.long(), {"time_outs": time_out, "log": log}
 
@@ -374,20 +379,33 @@ class HeuristicScheduler:
 
 # ---------------------------------------------------------------------------------- warm start
 @torch.no_grad()
-def heuristic_rollout(senv: SchedulerEnv, decisions: int, heuristic: HeuristicScheduler | None = None) -> dict:
+def heuristic_rollout(senv: SchedulerEnv, decisions: int, heuristic: HeuristicScheduler | None = None,
+                      explore: float = 0.0, seed: int = 0) -> dict:
   """`decisions` macro steps of the heuristic scheduler from `senv`'s current state (its worlds
   restart at the map's start as usual). Returns the policy observations it decided on [T, N, D],
   the observation after the last step [N, D], its choices [T, N] (long), rewards, dones and
-  time-outs [T, N]."""
+  time-outs [T, N]. `explore`: at each decision each world takes a configuration drawn uniformly
+  with this probability instead (generator seeded by `seed`); the choices returned stay the
+  heuristic's, so they label the states such a deviation leads to (a configuration the rule
+  would not be in, a transition under way), and the rewards are those of what was taken."""
   if decisions < 1:
     raise ValueError(f"decisions must be >= 1, got {decisions}")
+  if not 0.0 <= explore <= 1.0:
+    raise ValueError(f"explore must be in [0, 1], got {explore}")
   h = heuristic or HeuristicScheduler(senv)
   out = {k: [] for k in ("obs", "actions", "rewards", "dones", "time_outs")}
   o = senv.get_observations()
+  dev = o["policy"].device
+  gen = torch.Generator(device=dev).manual_seed(seed)
   for _ in range(decisions):
     a = h(o)
     out["obs"].append(o["policy"].clone())
     out["actions"].append(a.view(-1).long())
+    if explore > 0.0:
+      n = a.shape[0]
+      pick = torch.rand(n, device=dev, generator=gen) < explore
+      other = torch.randint(0, senv.K, (n,), device=dev, generator=gen).to(a.dtype)
+      a = torch.where(pick, other, a.view(-1)).view_as(a)
     o, r, d, ex = senv.step(a)
     out["rewards"].append(r.float())
     out["dones"].append(d.bool())
@@ -414,7 +432,7 @@ def _value_targets(values: torch.Tensor, last: torch.Tensor, data: dict, gamma: 
 
 def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20, value_rounds: int = 5,
                       lr: float = 1e-3, label_smoothing: float = 0.05, batch_size: int = 8192, seed: int = 0,
-                      lookahead: float | None = None) -> dict:
+                      lookahead: float | None = None, explore: float = 0.0) -> dict:
   """Warm start of the scheduler's PPO `alg` (not in the paper, which starts from a uniform
   choice that switches at every other decision): `decisions` macro steps of the heuristic
   scheduler, then behaviour cloning of its choices into the actor's logits (cross-entropy with
@@ -425,14 +443,16 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
   observation normalisers learn the rollouts first. Returns what was fitted: samples, accuracy
   (argmax = heuristic, overall and per choice), mean probability of the heuristic's choice,
   the critic's RMSE against its final targets and their standard deviation. `lookahead`: the
-  teacher heuristic's (default: the task's)."""
+  teacher heuristic's (default: the task's). `explore`: heuristic_rollout's, so the clone also
+  learns the rule's choice where a deviation from it leads, and the critic the returns of such a
+  noisy rule."""
   for name, v, lo in (("epochs", epochs, 1), ("value_rounds", value_rounds, 0), ("batch_size", batch_size, 1)):
     if int(v) < lo:
       raise ValueError(f"{name} must be >= {lo}, got {v}")
   if not 0.0 <= label_smoothing < 1.0:
     raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing}")
   teacher = HeuristicScheduler(senv, lookahead=lookahead)
-  data = {k: v.to(alg.device) for k, v in heuristic_rollout(senv, decisions, teacher).items()}
+  data = {k: v.to(alg.device) for k, v in heuristic_rollout(senv, decisions, teacher, explore, seed).items()}
   T, N, D = data["obs"].shape
   X = data["obs"].reshape(T * N, D)
   y = data["actions"].reshape(-1)
@@ -475,7 +495,7 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
     per_choice = {int(k): (pred[y == k] == k).float().mean().item() for k in torch.unique(y).tolist()}
     out = {"samples": int(X.shape[0]), "lookahead": float(teacher.lookahead), "accuracy": (pred == y).float().mean().item(),
            "accuracy_per_choice": per_choice, "p_heuristic_choice": p_choice.item(),
-           "label_smoothing": float(label_smoothing)}
+           "label_smoothing": float(label_smoothing), "explore": float(explore)}
     if targets is not None:
       out["value_rmse"] = (values(X) - targets).pow(2).mean().sqrt().item()
       out["value_target_std"] = targets.std().item() if targets.numel() > 1 else 0.0
@@ -483,14 +503,23 @@ def imitate_heuristic(alg, senv: SchedulerEnv, decisions: int, epochs: int = 20,
 
 
 def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_interval: int = 50,
-                        learning_rate: float = 3e-4, entropy_coef: float = 0.01, hidden=(1024, 1024)) -> dict:
-  """PPO for the scheduler (Tab. 5: 1024 x 1024, ReLU) with the categorical distribution."""
+                        learning_rate: float = 3e-4, entropy_coef: float = 0.01, hidden=(1024, 1024),
+                        schedule: str = "adaptive") -> dict:
+  """PPO for the scheduler (Tab. 5: 1024 x 1024, ReLU) with the categorical distribution.
+  `schedule`: rsl-rl's "adaptive" learning rate (from `learning_rate`, kept near a KL of 0.01 per
+  minibatch) or "fixed"."""
+  if schedule not in ("adaptive", "fixed"):
+    raise ValueError(f"schedule must be 'adaptive' or 'fixed', got {schedule!r}")
+  if not learning_rate > 0:
+    raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
+  if not entropy_coef >= 0:
+    raise ValueError(f"entropy_coef must be >= 0, got {entropy_coef}")
   return {
     "num_steps_per_env": num_steps_per_env, "save_interval": save_interval, "logger": "tensorboard",
     "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
     "algorithm": {"class_name": "PPO", "learning_rate": learning_rate, "entropy_coef": entropy_coef,
                   "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95,
-                  "value_loss_coef": 1.0, "max_grad_norm": 1.0, "schedule": "adaptive", "desired_kl": 0.01},
+                  "value_loss_coef": 1.0, "max_grad_norm": 1.0, "schedule": schedule, "desired_kl": 0.01},
     "actor": {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "relu", "obs_normalization": True,
               "distribution_cfg": {"class_name": "l2r_warp.scheduler:CategoricalDistribution",
                                    "num_choices": int(num_choices)}},

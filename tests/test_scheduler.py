@@ -89,7 +89,8 @@ def test_scheduler_acts_every_interval_steps():
 def test_a_world_that_ends_mid_interval_restarts_in_the_initial_configuration():
   """World 0 runs configuration 1 (folded legs); its episode times out at the 2nd of 4 control
   steps of an interval. From that control step on it holds configuration 0's locks, its policy
-  observation says so, and the scheduler's current choice is 0; world 1 is untouched."""
+  observation says so, and the scheduler's current choice is 0; world 1 is untouched. The
+  training log's /switches counts the ended episode's switch (per finished episode)."""
   s = _sched(interval=4, penalty=1.0)
   e = s.env
   J = e.sim.num_locks
@@ -103,9 +104,13 @@ def test_a_world_that_ends_mid_interval_restarts_in_the_initial_configuration():
   seen = []
   s.observer = lambda dones: seen.append((bool(dones[0]), e.sim.lock_angle[0].clone(), s._obs["design"][0, J:].clone(),
                                           int(s.current[0]), e.sim.lock_angle[1].clone()))
+  assert s.switches.tolist() == [1, 0] and s.last_episode_switches.tolist() == [0, 0]
   _, _, dones, extras = s.step(torch.tensor([[1.0], [0.0]]))
   assert [d for d, *_ in seen] == [False, True, False, False]
   assert dones.tolist() == [1, 0] and bool(extras["time_outs"][0])
+  # the ended episode's one switch is logged (per finished episode); the new episode has made none
+  assert s.switches.tolist() == [0, 0] and s.last_episode_switches.tolist() == [1, 0]
+  assert float(extras["log"]["/switches"]) == 0.5
   for k, (_, angle, design, current, other) in enumerate(seen):
     want = s.angles[0] if k >= 1 else s.angles[1]
     assert torch.allclose(angle, want, atol=1e-5) and torch.allclose(design, angle) and current == (0 if k else 1)
@@ -169,6 +174,39 @@ def test_warm_start_imitates_the_heuristic():
     imitate_heuristic(runner.alg, s, decisions=1, label_smoothing=1.0)
   with pytest.raises(ValueError, match="decisions must be >= 1"):
     imitate_heuristic(runner.alg, s, decisions=0)
+
+
+def test_warm_start_rollout_explores_but_labels_with_the_rule():
+  """heuristic_rollout(explore=eps): world 0 on the plane (the rule picks 0), world 1 past the
+  lane's start (the rule picks 1). Without exploration the worlds make the rule's one switch
+  (world 1's); with eps = 1 every decision takes a uniformly drawn configuration, so the worlds
+  switch more often, while every label is still the rule's choice at the state reached, and the
+  executed configuration sometimes differs from it (the states a deviation leads to)."""
+  from l2r_warp.scheduler import heuristic_rollout
+
+  s = _sched(interval=2)
+  e = s.env
+
+  def start():
+    s.reset_seeded([0], 2)
+    q = e.sim.qpos.clone()
+    q[1, 0] = e._subtask_x[1].item() + 0.5
+    e.sim.reset(qpos=q)
+    s.switches.zero_()
+
+  start()
+  data = heuristic_rollout(s, 4)
+  assert data["actions"].tolist() == [[0, 1]] * 4 and s.switches.tolist() == [0, 1]
+  start()
+  taken = []
+  step = s.step
+  s.step = lambda a: (taken.append(a.view(-1).long().tolist()), step(a))[1]
+  data = heuristic_rollout(s, 6, explore=1.0, seed=3)
+  s.step = step
+  assert data["actions"].tolist() == [[0, 1]] * 6, data["actions"]
+  assert taken != [[0, 1]] * 6 and int(s.switches.sum()) > 1, (taken, s.switches)
+  with pytest.raises(ValueError, match="explore must be in"):
+    heuristic_rollout(s, 1, explore=1.5)
 
 
 def test_tiny_pipeline_and_evaluation(tmp_path):
@@ -327,7 +365,9 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
   assert res.returncode == 2 and "positive integer" in res.stderr
   for flags, msg in ((["--init", "heuristic", "--resume"], "--resume continues one"),
                      (["--init", "uniform", "--init-decisions", "3"], "needs --init heuristic (got uniform)"),
-                     (["--resume", "--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic")):
+                     (["--resume", "--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic"),
+                     (["--init", "uniform", "--init-explore", "0.1"], "--init-explore 0.1 needs --init heuristic"),
+                     (["--init-explore", "1.5"], "--init-explore: must be a number in [0, 1], got 1.5")):
     res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
                           "--primitives", str(tmp_path), *flags], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and msg in res.stderr, res.stderr
@@ -339,6 +379,13 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
                         "--scheduler-init-decisions", "3"],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "--scheduler-init-decisions 3 needs --scheduler-init heuristic" in res.stderr, res.stderr
+  for script, flags, msg in (("scheduler.py", ["--learning-rate", "0"], "--learning-rate: must be a positive finite"),
+                             ("scheduler.py", ["--entropy-coef", "-0.1"], "--entropy-coef"),
+                             ("pipeline.py", ["--scheduler-lr-schedule", "cosine"], "invalid choice: 'cosine'")):
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "train", script), "--task", "car-leg-narrow",
+                          *(["--primitives", str(tmp_path)] if script == "scheduler.py" else []), *flags],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 2 and msg in res.stderr, res.stderr
 
 
 def test_scheduler_init_defaults_to_the_heuristic_warm_start():
@@ -356,6 +403,29 @@ def test_scheduler_init_defaults_to_the_heuristic_warm_start():
 
   assert resolved() == "heuristic" and resolved("--resume") == "uniform"
   assert resolved("--init", "uniform") == "uniform" and resolved("--init-lookahead", "3") == "heuristic"
+
+
+def test_scheduler_ppo_flags_reach_its_train_cfg():
+  """--learning-rate / --lr-schedule / --entropy-coef (train/pipeline.py: --scheduler-...) override
+  scheduler_train_cfg's defaults (3e-4, rsl-rl's adaptive schedule, 0.01) and nothing else; unset,
+  the defaults stand. A bad schedule or step is refused by name."""
+  sys.path.insert(0, os.path.join(ROOT, "train"))
+  import scheduler as sched_cli
+
+  from l2r_warp.scheduler import scheduler_train_cfg
+
+  p = sched_cli.build_parser()
+  args = p.parse_args(["--task", "car-leg-narrow", "--primitives", "x", "--learning-rate", "2e-5", "--lr-schedule", "fixed"])
+  alg = scheduler_train_cfg(2, **sched_cli.ppo_overrides(args))["algorithm"]
+  assert (alg["learning_rate"], alg["schedule"], alg["entropy_coef"]) == (2e-5, "fixed", 0.01)
+  default = scheduler_train_cfg(2, **sched_cli.ppo_overrides(p.parse_args(["--task", "car-leg-narrow", "--primitives", "x"])))
+  assert (default["algorithm"]["learning_rate"], default["algorithm"]["schedule"]) == (3e-4, "adaptive")
+  assert sched_cli.ppo_overrides(p.parse_args(["--task", "car-leg-narrow", "--primitives", "x", "--entropy-coef", "0"])) == {
+    "entropy_coef": 0.0}
+  for kw, msg in (({"schedule": "cosine"}, "schedule must be 'adaptive' or 'fixed', got 'cosine'"),
+                  ({"learning_rate": 0.0}, "learning_rate must be > 0, got 0.0")):
+    with pytest.raises(ValueError, match=msg):
+      scheduler_train_cfg(2, **kw)
 
 
 def test_checkpoints_keep_their_joint_angle_layout(tmp_path):

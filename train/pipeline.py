@@ -32,6 +32,7 @@ def main(argv=None) -> int:
   import scheduler as sched_cli
 
   sched_cli.add_init_args(p, prefix="scheduler-")
+  sched_cli.add_ppo_args(p, prefix="scheduler-")
   p.add_argument("--switch-penalty", type=float, default=None)
   p.add_argument("--no-eps-greedy", action="store_true")
   p.add_argument("--no-stage-opt", action="store_true")

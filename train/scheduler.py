@@ -29,12 +29,27 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   p.add_argument("--resume", action="store_true")
   add_init_args(p)
+  add_ppo_args(p)
   return p
+
+
+def add_ppo_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
+  """The scheduler's PPO step and entropy bonus; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
+  from l2r_warp.cli import non_negative_float, positive_float
+
+  p.add_argument(f"--{prefix}learning-rate", dest="sched_learning_rate", type=positive_float, default=None, metavar="LR",
+                 help="the scheduler's PPO learning rate (default 3e-4); with --resume it replaces the "
+                      "checkpoint's")
+  p.add_argument(f"--{prefix}lr-schedule", dest="sched_lr_schedule", choices=("adaptive", "fixed"), default=None,
+                 help="rsl-rl's adaptive schedule (the default: the step shrinks 1.5x per minibatch while the KL "
+                      "is above 2 x 0.01, grows while it is below 0.005, within [1e-5, 1e-2]) or fixed")
+  p.add_argument(f"--{prefix}entropy-coef", dest="sched_entropy_coef", type=non_negative_float, default=None, metavar="COEF",
+                 help="the scheduler's PPO entropy coefficient (default 0.01)")
 
 
 def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
   """The scheduler's first policy; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
-  from l2r_warp.cli import positive, positive_float
+  from l2r_warp.cli import positive, positive_float, unit_float
 
   p.add_argument(f"--{prefix}init", dest="init", choices=["uniform", "heuristic"], default=None,
                  help="the scheduler's first policy: heuristic (the default, not in the paper: behaviour "
@@ -46,6 +61,17 @@ def add_init_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
                       "(default: one episode)")
   p.add_argument(f"--{prefix}init-lookahead", dest="init_lookahead", type=positive_float, default=None,
                  help="with --init heuristic: the lookahead (m) of the heuristic it learns from (default: the task's)")
+  p.add_argument(f"--{prefix}init-explore", dest="init_explore", type=unit_float, default=None, metavar="EPS",
+                 help="with --init heuristic: the heuristic's rollouts take a random configuration with this "
+                      "probability per decision, and every state they reach is labelled with the rule's choice "
+                      "(default 0: the rule alone)")
+
+
+def ppo_overrides(args) -> dict:
+  """The PPO settings given on the command line, as scheduler_train_cfg's keyword arguments."""
+  return {k: v for k, v in (("learning_rate", getattr(args, "sched_learning_rate", None)),
+                            ("schedule", getattr(args, "sched_lr_schedule", None)),
+                            ("entropy_coef", getattr(args, "sched_entropy_coef", None))) if v is not None}
 
 
 def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
@@ -55,7 +81,8 @@ def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
     args.init = "uniform" if getattr(args, "resume", False) else "heuristic"
   elif args.init == "heuristic" and getattr(args, "resume", False):
     p.error(f"--{prefix}init heuristic starts a new scheduler and --resume continues one: pass one of them")
-  for flag, value in (("init-decisions", args.init_decisions), ("init-lookahead", args.init_lookahead)):
+  for flag, value in (("init-decisions", args.init_decisions), ("init-lookahead", args.init_lookahead),
+                      ("init-explore", args.init_explore)):
     if value is not None and args.init != "heuristic":
       p.error(f"--{prefix}{flag} {value} needs --{prefix}init heuristic (got {args.init})")
 
@@ -63,15 +90,16 @@ def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
 def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   import torch
 
-  from l2r_warp.runner import SchedulerRunner, check_ranks_agree, rank_layout
+  from l2r_warp.runner import SchedulerRunner, check_ranks_agree, rank_layout, set_learning_rate
   from l2r_warp.scheduler import imitate_heuristic, make_scheduler_env, scheduler_train_cfg
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed)
   senv = make_scheduler_env(task, primitives_dir, num_envs, device, args.seed + 7919 * rank, args.interval,
                             args.switch_penalty)
+  ppo = ppo_overrides(args)
   cfg = scheduler_train_cfg(senv.K, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
-                            hidden=(256, 256) if args.small else (1024, 1024))
+                            hidden=(256, 256) if args.small else (1024, 1024), **ppo)
   os.makedirs(out_dir, exist_ok=True)
   runner = SchedulerRunner(senv, cfg, log_dir=out_dir, device=senv.env.sim.device)  # rsl-rl: rank 0 writes
   if args.resume:
@@ -79,10 +107,13 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
       print(f"resuming from {runner.resume(out_dir)}")
     except (ValueError, FileNotFoundError) as e:
       raise SystemExit(str(e)) from None
+    if "learning_rate" in ppo:  # rsl-rl restores the saved optimizer's own step
+      set_learning_rate(runner.alg, ppo["learning_rate"])
   if getattr(args, "init", "uniform") == "heuristic":
     decisions = args.init_decisions or senv.max_episode_length
     t = time.time()
-    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed, lookahead=args.init_lookahead)
+    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed, lookahead=args.init_lookahead,
+                            explore=args.init_explore or 0.0)
     fit.update(decisions=decisions, seconds=round(time.time() - t, 1))
     print(f"[scheduler] warm start from the heuristic: {fit['samples']} decisions in {fit['seconds']} s, "
           f"accuracy {fit['accuracy']:.3f} (per choice {fit['accuracy_per_choice']}), p of its choice "

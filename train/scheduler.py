@@ -37,13 +37,15 @@ def add_ppo_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
   """The scheduler's PPO step and entropy bonus; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
   from l2r_warp.cli import non_negative_float, positive_float
 
-  p.add_argument(f"--{prefix}learning-rate", dest="sched_learning_rate", type=positive_float, default=None, metavar="LR",
+  p.add_argument(f"--{prefix}learning-rate", dest="sched_learning_rate", type=positive_float, default=None,
+                 metavar="LR",
                  help="the scheduler's PPO learning rate (default 3e-4); with --resume it replaces the "
                       "checkpoint's")
   p.add_argument(f"--{prefix}lr-schedule", dest="sched_lr_schedule", choices=("adaptive", "fixed"), default=None,
                  help="rsl-rl's adaptive schedule (the default: the step shrinks 1.5x per minibatch while the KL "
                       "is above 2 x 0.01, grows while it is below 0.005, within [1e-5, 1e-2]) or fixed")
-  p.add_argument(f"--{prefix}entropy-coef", dest="sched_entropy_coef", type=non_negative_float, default=None, metavar="COEF",
+  p.add_argument(f"--{prefix}entropy-coef", dest="sched_entropy_coef", type=non_negative_float, default=None,
+                 metavar="COEF",
                  help="the scheduler's PPO entropy coefficient (default 0.01)")
 
 
@@ -112,7 +114,8 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   if getattr(args, "init", "uniform") == "heuristic":
     decisions = args.init_decisions or senv.max_episode_length
     t = time.time()
-    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed, lookahead=args.init_lookahead,
+    # per rank: its worlds and its exploration draws differ (rank 0 keeps --seed, which learn() broadcasts)
+    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed + 7919 * rank, lookahead=args.init_lookahead,
                             explore=args.init_explore or 0.0)
     fit.update(decisions=decisions, seconds=round(time.time() - t, 1))
     print(f"[scheduler] warm start from the heuristic: {fit['samples']} decisions in {fit['seconds']} s, "

@@ -52,6 +52,10 @@ def positive_float(v: str) -> float:
   return fv
 
 
+# rsl-rl PPO's learning-rate schedules: "adaptive" (the step follows a KL target) or "fixed"
+LR_SCHEDULES = ("adaptive", "fixed")
+
+
 def unit_float(v: str) -> float:
   """A probability: a number in [0, 1]."""
   try:

@@ -13,7 +13,7 @@ import time
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
-from l2r_warp.cli import latest_checkpoint  # noqa: F401 (also l2r_warp.runner's, as before)
+from l2r_warp.cli import LR_SCHEDULES, latest_checkpoint  # noqa: F401 (latest_checkpoint: also l2r_warp.runner's)
 from l2r_warp.evaluation import write_json
 from l2r_warp.task import TaskSpec
 
@@ -26,6 +26,14 @@ def set_learning_rate(alg, learning_rate: float) -> None:
     group["lr"] = learning_rate
 
 
+def check_ppo_step(learning_rate: float, schedule: str, schedule_name: str = "lr_schedule") -> None:
+  """PPO's step and its schedule, as primitive_train_cfg and scheduler_train_cfg take them."""
+  if schedule not in LR_SCHEDULES:
+    raise ValueError(f"{schedule_name} must be 'adaptive' or 'fixed', got {schedule!r}")
+  if not learning_rate > 0:
+    raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
+
+
 def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool = True, control_hidden=(1024, 1024, 1024),
                         design_hidden=(512, 512, 512), num_steps_per_env: int = 24, save_interval: int = 50,
                         logger: str = "tensorboard", action_std: float | None = None,
@@ -36,11 +44,8 @@ def primitive_train_cfg(task: TaskSpec, eps_greedy: bool = True, stage_opt: bool
   PPO's Adam step). `lr_schedule`: rsl-rl's "adaptive" (the step grows 1.5x per minibatch while
   the KL is below desired_kl / 2, up to 1e-2) or "fixed"."""
   tr = task.train
-  if lr_schedule not in ("adaptive", "fixed"):
-    raise ValueError(f"lr_schedule must be 'adaptive' or 'fixed', got {lr_schedule!r}")
   learning_rate = tr.learning_rate if learning_rate is None else float(learning_rate)
-  if not learning_rate > 0:
-    raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
+  check_ppo_step(learning_rate, lr_schedule)
   action_std = tr.action_std if action_std is None else action_std
   entropy_coef = tr.entropy_coef if entropy_coef is None else entropy_coef
   return {

@@ -28,7 +28,7 @@ from tensordict import TensorDict
 
 from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles, require_joint_angles
 from l2r_warp.primitive import ControlActor, DesignTails, joint_ranges
-from l2r_warp.runner import checkpoint_infos, latest_checkpoint
+from l2r_warp.runner import check_ppo_step, checkpoint_infos, latest_checkpoint
 from l2r_warp.task import with_joint_angles
 
 
@@ -508,10 +508,7 @@ def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_inte
   """PPO for the scheduler (Tab. 5: 1024 x 1024, ReLU) with the categorical distribution.
   `schedule`: rsl-rl's "adaptive" learning rate (from `learning_rate`, kept near a KL of 0.01 per
   minibatch) or "fixed"."""
-  if schedule not in ("adaptive", "fixed"):
-    raise ValueError(f"schedule must be 'adaptive' or 'fixed', got {schedule!r}")
-  if not learning_rate > 0:
-    raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
+  check_ppo_step(learning_rate, schedule, "schedule")
   if not entropy_coef >= 0:
     raise ValueError(f"entropy_coef must be >= 0, got {entropy_coef}")
   return {

@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from l2r_warp.cli import add_common, non_negative_float, positive, positive_float
+  from l2r_warp.cli import LR_SCHEDULES, add_common, non_negative_float, positive, positive_float
   from l2r_warp.task import JOINT_ANGLE_MODES
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
                  help="PPO's entropy coefficient (default: the task's, Tab. 6)")
   p.add_argument("--learning-rate", type=positive_float, default=None,
                  help="PPO's learning rate (default: the task's, 3e-4); design tails keep the task's")
-  p.add_argument("--lr-schedule", choices=("adaptive", "fixed"), default="adaptive",
+  p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="adaptive",
                  help="rsl-rl's adaptive schedule grows the step 1.5x per minibatch while the KL is small (up to "
                       "1e-2); fixed keeps --learning-rate (e.g. to fine-tune a warm-started clone gently)")
   p.add_argument("--init-controller", default=None, metavar="PATH.py:NAME",

@@ -35,13 +35,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def add_ppo_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
   """The scheduler's PPO step and entropy bonus; `prefix` "scheduler-" for train/pipeline.py (same dests)."""
-  from l2r_warp.cli import non_negative_float, positive_float
+  from l2r_warp.cli import LR_SCHEDULES, non_negative_float, positive_float
 
   p.add_argument(f"--{prefix}learning-rate", dest="sched_learning_rate", type=positive_float, default=None,
                  metavar="LR",
                  help="the scheduler's PPO learning rate (default 3e-4); with --resume it replaces the "
                       "checkpoint's")
-  p.add_argument(f"--{prefix}lr-schedule", dest="sched_lr_schedule", choices=("adaptive", "fixed"), default=None,
+  p.add_argument(f"--{prefix}lr-schedule", dest="sched_lr_schedule", choices=LR_SCHEDULES, default=None,
                  help="rsl-rl's adaptive schedule (the default: the step shrinks 1.5x per minibatch while the KL "
                       "is above 2 x 0.01, grows while it is below 0.005, within [1e-5, 1e-2]) or fixed")
   p.add_argument(f"--{prefix}entropy-coef", dest="sched_entropy_coef", type=non_negative_float, default=None,

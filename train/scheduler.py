@@ -97,8 +97,10 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
 
   _, rank, device, num_envs = rank_layout(args.num_envs, args.device)  # torchrun: num_envs / G per rank
   torch.manual_seed(args.seed)
-  senv = make_scheduler_env(task, primitives_dir, num_envs, device, args.seed + 7919 * rank, args.interval,
-                            args.switch_penalty)
+  # per rank: its worlds and the warm start's exploration draws differ (rank 0 keeps --seed, which
+  # learn() broadcasts)
+  rank_seed = args.seed + 7919 * rank
+  senv = make_scheduler_env(task, primitives_dir, num_envs, device, rank_seed, args.interval, args.switch_penalty)
   ppo = ppo_overrides(args)
   cfg = scheduler_train_cfg(senv.K, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             hidden=(256, 256) if args.small else (1024, 1024), **ppo)
@@ -114,8 +116,7 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   if getattr(args, "init", "uniform") == "heuristic":
     decisions = args.init_decisions or senv.max_episode_length
     t = time.time()
-    # per rank: its worlds and its exploration draws differ (rank 0 keeps --seed, which learn() broadcasts)
-    fit = imitate_heuristic(runner.alg, senv, decisions, seed=args.seed + 7919 * rank, lookahead=args.init_lookahead,
+    fit = imitate_heuristic(runner.alg, senv, decisions, seed=rank_seed, lookahead=args.init_lookahead,
                             explore=args.init_explore or 0.0)
     fit.update(decisions=decisions, seconds=round(time.time() - t, 1))
     print(f"[scheduler] warm start from the heuristic: {fit['samples']} decisions in {fit['seconds']} s, "

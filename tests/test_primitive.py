@@ -456,6 +456,25 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
   assert torch.equal(prim.mask, mask.float()) and torch.allclose(prim.angles, angles, atol=1e-6)
 
 
+def test_primitive_train_cfg_refuses_a_bad_step_or_schedule():
+  """primitive_train_cfg (the library call behind train/primitive.py, whose argparse refuses these
+  first) takes the task's step unless given one, and refuses a schedule other than rsl-rl's two and
+  a step that is not > 0, by name."""
+  from l2r_warp.runner import primitive_train_cfg
+  from tasks import get_task
+
+  task = get_task("car-leg-stairs")
+  alg = primitive_train_cfg(task)["algorithm"]
+  assert (alg["learning_rate"], alg["schedule"]) == (task.train.learning_rate, "adaptive")
+  alg = primitive_train_cfg(task, learning_rate=2e-5, lr_schedule="fixed")["algorithm"]
+  assert (alg["learning_rate"], alg["schedule"]) == (2e-5, "fixed")
+  for kw, msg in (({"lr_schedule": "cosine"}, "lr_schedule must be 'adaptive' or 'fixed', got 'cosine'"),
+                  ({"learning_rate": 0.0}, "learning_rate must be > 0, got 0.0"),
+                  ({"learning_rate": -1e-4}, "learning_rate must be > 0, got -0.0001")):
+    with pytest.raises(ValueError, match=re.escape(msg)):
+      primitive_train_cfg(task, **kw)
+
+
 @pytest.mark.parametrize("args,msg", [
   (["--task", "nope"], "unknown task"),
   (["--task", "nope.py"], "task file 'nope.py' does not exist"),

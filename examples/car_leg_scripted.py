@@ -10,12 +10,19 @@ observes (the profile, the base's height, orientation and velocities), so a clon
 it. A trained car instead hits the riser at speed (~16 m/s at full power) and may wheelie and
 flip there (RESULTS.md, session 23).
 
+`climb_stairs`: the stair climber, which lifts one wheel at a time onto the next tread. Its
+parameters take a number or a per-world tensor, so one batch measures many settings at once:
+
   python examples/car_leg_scripted.py --seconds 12
+  python examples/car_leg_scripted.py --climb --seconds 10 --set spin=4.5,8 --set e0=0.32,0.38 --reps 4
   python train/primitive.py --task car-leg-stairs --subtask 0 --configuration expert \
     --init-controller examples/car_leg_scripted.py:drive_to_riser
 """
 
 import argparse
+import inspect
+import itertools
+import json
 import math
 import os
 import sys
@@ -151,7 +158,7 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
     corr = k_pitch * hx * (torch.sin(alpha) - torch.sin(nose_up)) - k_roll * side * 0.8 * torch.sin(roll)
     c = climbing[:, i]
     dz = torch.where(c, torch.minimum(zw[:, i] + lead, goal) - H[:, i, 2], -(e0 + corr))
-    dx = torch.where(c & (zw[:, i] > goal - 0.08), torch.full_like(dz, reach), torch.zeros_like(dz))
+    dx = torch.where(c & (zw[:, i] > goal - 0.08), torch.zeros_like(dz) + reach, torch.zeros_like(dz))
     xt, zt = dx * ca + dz * sa, -dx * sa + dz * ca  # into the torso's frame
     p = torch.atan(xt / torch.where(zt.abs() > 1e-6, zt, torch.full_like(zt, 1e-6))).clamp(-0.78, 0.78)
     r = _leg_angle(zt / torch.cos(p))
@@ -159,8 +166,63 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
     act[:, names.index(f"{l}_pitch")] = p / scale
     act[:, names.index(f"{l}_roll")] = side * r / scale
     act[:, names.index(f"{l}_knee")] = side * r / scale
-    act[:, names.index(f"{l}_wheel")] = torch.where(c, torch.full_like(dz, spin), torch.full_like(dz, speed / TYRE)) / 10.0
+    act[:, names.index(f"{l}_wheel")] = torch.where(c, torch.zeros_like(dz) + spin, torch.zeros_like(dz) + speed / TYRE) / 10.0
   return act.clamp(-1.0, 1.0)
+
+
+# climb_stairs' parameters that take a number or a per-world tensor ([N]); measure_climb sweeps them
+CLIMB_PARAMS = ("e0", "speed", "spin", "lead", "clear", "reach", "k_pitch", "k_roll", "slope", "over")
+
+
+def climber_env(num_envs: int, device: str = "cpu", offset: float | None = None, **fields) -> ReconfigEnv:
+  """car-leg-stairs' stairs sub-task in the stair climber's configuration (its servos), the
+  curriculum off (full-height stairs). offset None: the sub-task's own start (at rest within 1.8 m
+  of the car's hand-over against the first riser, random heading); a number: every world at rest
+  `offset` m from the first riser (x 100; -0.7 is the hand-over), heading 0. `fields` replace
+  the sub-task's (e.g. expert=CAR, servo={} for the car there)."""
+  import dataclasses
+
+  from tasks import get_task
+
+  task = get_task(TASK)
+  subs = list(task.subtasks)
+  fixed = {} if offset is None else dict(offset=offset, start_spread=0.0)
+  subs[1] = dataclasses.replace(subs[1], curriculum=None, **fixed, **fields)
+  task = dataclasses.replace(task, subtasks=subs, **({} if offset is None else dict(start_yaw=0.0)))
+  env = make_env(task, num_envs, device=device, subtask=1)
+  env.reset()
+  env.set_expert_configuration(1)
+  return env
+
+
+def measure_climb(seconds: float, settings: list[dict], reps: int = 1, device: str = "cpu",
+                  offset: float | None = None) -> list[dict]:
+  """climb_stairs with each of `settings` (dicts of CLIMB_PARAMS; the rest at their defaults) on
+  `reps` worlds of one batch, for `seconds` from climber_env's start: per setting the metres
+  gone along x in each world, their median and minimum, and how many episodes ended (a crash;
+  that world then restarts, so its metres count from the restart's start only up to the end).
+  With offset None every world draws its own start, so settings are compared over different
+  starts: give each several reps."""
+  for s in settings:
+    bad = sorted(set(s) - set(CLIMB_PARAMS))
+    if bad:
+      raise ValueError(f"climb_stairs has no parameter {bad[0]!r}; allowed: {', '.join(CLIMB_PARAMS)}")
+  if reps < 1:
+    raise ValueError(f"reps must be >= 1, got {reps}")
+  env = climber_env(len(settings) * reps, device, offset)
+  dev = env.sim.torch_device
+  defaults = {k: v.default for k, v in inspect.signature(climb_stairs).parameters.items()}
+  kw = {k: torch.tensor([float(s.get(k, defaults[k])) for s in settings for _ in range(reps)], device=dev)
+        for k in sorted({k for s in settings for k in s})}
+  x0 = env.sim.qpos[:, 0].clone()
+  ended = torch.zeros(env.num_envs, dtype=torch.bool, device=dev)
+  for k in range(int(round(seconds / env.dt))):
+    _, _, dones, _ = env.step(climb_stairs(env, k, **kw))
+    ended |= dones.bool()
+  along = (env.sim.qpos[:, 0] - x0).view(len(settings), reps)
+  counts = ended.view(len(settings), reps).sum(1)
+  return [{"settings": s, "metres": [round(v, 3) for v in along[i].tolist()], "median": round(along[i].quantile(0.5).item(), 3),
+           "min": round(along[i].min().item(), 3), "ended": int(counts[i])} for i, s in enumerate(settings)]
 
 
 def run(seconds: float, num_envs: int = 2, device: str = "cpu", every: float = 1.0, **kw) -> dict:
@@ -186,12 +248,38 @@ def main(argv=None):
   p.add_argument("--seconds", type=float, default=12.0)
   p.add_argument("--num-envs", type=int, default=2)
   p.add_argument("--device", default="cpu")
+  p.add_argument("--climb", action="store_true",
+                 help="measure the stair climber instead: metres along per --set setting, one JSON line each")
+  p.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2,..",
+                 help=f"with --climb: values of a climb_stairs parameter ({', '.join(CLIMB_PARAMS)}); "
+                      "every combination of the --set lists is one setting")
+  p.add_argument("--reps", type=int, default=1, help="with --climb: worlds per setting")
+  p.add_argument("--at-riser", action="store_true",
+                 help="with --climb: every world at rest against the first riser, heading 0 (default: the sub-task's spread start)")
   a = p.parse_args(argv)
   if a.seconds <= 0:
     p.error(f"--seconds must be positive, got {a.seconds}")
   if a.num_envs < 1:
     p.error(f"--num-envs must be >= 1, got {a.num_envs}")
-  print(run(a.seconds, a.num_envs, a.device))
+  if not a.climb:
+    if a.set or a.at_riser or a.reps != 1:
+      p.error("--set, --reps and --at-riser go with --climb")
+    print(run(a.seconds, a.num_envs, a.device))
+    return
+  grid = []
+  for item in a.set:
+    name, _, values = item.partition("=")
+    if name not in CLIMB_PARAMS:
+      p.error(f"--set {item!r}: climb_stairs has no parameter {name!r}; allowed: {', '.join(CLIMB_PARAMS)}")
+    try:
+      grid.append((name, [float(v) for v in values.split(",")]))
+    except ValueError:
+      p.error(f"--set {item!r}: values must be numbers separated by commas, as in spin=4.5,8")
+  if a.reps < 1:
+    p.error(f"--reps must be >= 1, got {a.reps}")
+  settings = [dict(zip([n for n, _ in grid], combo)) for combo in itertools.product(*[v for _, v in grid])]
+  for row in measure_climb(a.seconds, settings, a.reps, a.device, -0.7 if a.at_riser else None):
+    print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
 import os
+import sys
 
 # one kernel cache for every test run (first CPU compile of the MJWarp step takes ~1 minute)
 os.environ.setdefault("WARP_CACHE_PATH", os.path.join(os.path.dirname(__file__), "..", ".warp_cache"))
@@ -28,18 +29,10 @@ def device():
 
 
 def _before_first_riser(offset: float, **fields):
-  import dataclasses
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import climber_env
 
-  from l2r_warp import make_env
-  from tasks import get_task
-
-  task = get_task("car-leg-stairs")
-  subs = list(task.subtasks)
-  subs[1] = dataclasses.replace(subs[1], offset=offset, start_spread=0.0, curriculum=None, **fields)
-  env = make_env(dataclasses.replace(task, subtasks=subs, start_yaw=0.0), 1, device="cpu", subtask=1)
-  env.reset()
-  env.set_expert_configuration(1)
-  return env
+  return climber_env(1, "cpu", offset, **fields)
 
 
 def car_before_first_riser(offset: float):

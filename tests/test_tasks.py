@@ -322,6 +322,33 @@ def test_scripted_climber_climbs_the_stairs_on_its_servos():
   assert up_z.item() > math.cos(math.radians(45))
 
 
+def test_scripted_climber_takes_per_world_parameters():
+  """climb_stairs' parameters take a per-world tensor as well as a number: with spin [4.5, 8]
+  and e0 [0.38, 0.3] over two worlds in the same state (at rest, front tyres against the first
+  riser, where the front-left wheel climbs first), each world's servo targets equal those of a call
+  with that world's numbers, and the two worlds' targets differ (the climbing wheel spins at 4.5
+  and 8 rad/s: targets 0.45 and 0.8 of the 10-rad/s scale)."""
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import climb_stairs, climber_env
+
+  env = climber_env(2, "cpu", -0.7)
+  both = climb_stairs(env, 0, spin=torch.tensor([4.5, 8.0]), e0=torch.tensor([0.38, 0.3]))
+  first, second = climb_stairs(env, 0, spin=4.5, e0=0.38), climb_stairs(env, 0, spin=8.0, e0=0.3)
+  assert torch.allclose(both[0], first[0], atol=1e-6) and torch.allclose(both[1], second[1], atol=1e-6)
+  wheel = env.sim.lockable.index("fl_wheel")
+  assert both[0, wheel].item() == pytest.approx(0.45) and both[1, wheel].item() == pytest.approx(0.8)
+  assert (both[0] - both[1]).abs().max().item() > 0.05
+
+
+def test_climber_sweep_cli_refuses_a_bad_setting():
+  """examples/car_leg_scripted.py --climb names a --set that climb_stairs does not take, or that
+  is not numbers, and the parameters it does take, before it builds anything."""
+  script = os.path.join(os.path.dirname(__file__), "..", "examples", "car_leg_scripted.py")
+  for arg, says in (("bogus=1", "has no parameter 'bogus'; allowed: e0, speed, spin"), ("spin=4.5,fast", "must be numbers")):
+    r = subprocess.run([sys.executable, script, "--climb", "--set", arg], capture_output=True, text=True)
+    assert r.returncode == 2 and says in r.stderr, r.stderr
+
+
 def test_legged_configuration_stands():
   """Car-leg's locked-leg walker (the example task file's: wheels locked, legs rolled 30 deg
   down) stands: its locked legs lift the base above the height it starts at (tires on the

@@ -170,6 +170,15 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
   return act.clamp(-1.0, 1.0)
 
 
+def climb_stairs_fast(env: ReconfigEnv, step: int = 0) -> torch.Tensor:
+  """climb_stairs with the setting that climbed fastest in session 30's sweep on an H100 (RESULTS.md):
+  stance 0.36 m, climbing spin 8 rad/s, stance wheels at 0.8 m/s. From the stairs sub-task's
+  spread start, 256 worlds, 15 s: median 6.41 m along (0.43 m/s) against the defaults' 4.06 m,
+  but a few worlds roll back, and from rest at the riser it tilts the torso past 45 deg in 8 s.
+  --init-controller examples/car_leg_scripted.py:climb_stairs_fast"""
+  return climb_stairs(env, step, e0=0.36, spin=8.0, speed=0.8)
+
+
 # climb_stairs' parameters that take a number or a per-world tensor ([N]); measure_climb sweeps them
 CLIMB_PARAMS = ("e0", "speed", "spin", "lead", "clear", "reach", "k_pitch", "k_roll", "slope", "over")
 

@@ -280,6 +280,8 @@ def main(argv=None):
     name, _, values = item.partition("=")
     if name not in CLIMB_PARAMS:
       p.error(f"--set {item!r}: climb_stairs has no parameter {name!r}; allowed: {', '.join(CLIMB_PARAMS)}")
+    if name in [n for n, _ in grid]:
+      p.error(f"--set {item!r}: {name} is set twice; give all its values in one list, as in {name}=4.5,8")
     try:
       grid.append((name, [float(v) for v in values.split(",")]))
     except ValueError:

@@ -341,11 +341,14 @@ def test_scripted_climber_takes_per_world_parameters():
 
 
 def test_climber_sweep_cli_refuses_a_bad_setting():
-  """examples/car_leg_scripted.py --climb names a --set that climb_stairs does not take, or that
-  is not numbers, and the parameters it does take, before it builds anything."""
+  """examples/car_leg_scripted.py --climb refuses, before it builds anything, a --set naming a
+  parameter that climb_stairs does not take (listing those it takes), one whose values are not
+  numbers, and a parameter set twice."""
   script = os.path.join(os.path.dirname(__file__), "..", "examples", "car_leg_scripted.py")
-  for arg, says in (("bogus=1", "has no parameter 'bogus'; allowed: e0, speed, spin"), ("spin=4.5,fast", "must be numbers")):
-    r = subprocess.run([sys.executable, script, "--climb", "--set", arg], capture_output=True, text=True)
+  for args, says in ((["bogus=1"], "has no parameter 'bogus'; allowed: e0, speed, spin"),
+                     (["spin=4.5,fast"], "must be numbers"), (["spin=4.5", "e0=0.3", "spin=8"], "spin is set twice")):
+    r = subprocess.run([sys.executable, script, "--climb", "--seconds", "0.04"] + [a for arg in args for a in ("--set", arg)],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and says in r.stderr, r.stderr
 
 

@@ -340,16 +340,19 @@ def test_scripted_climber_takes_per_world_parameters():
   assert (both[0] - both[1]).abs().max().item() > 0.05
 
 
-def test_climber_sweep_cli_refuses_a_bad_setting():
+def test_climber_sweep_cli_refuses_a_bad_setting(capsys):
   """examples/car_leg_scripted.py --climb refuses, before it builds anything, a --set naming a
   parameter that climb_stairs does not take (listing those it takes), one whose values are not
-  numbers, and a parameter set twice."""
-  script = os.path.join(os.path.dirname(__file__), "..", "examples", "car_leg_scripted.py")
+  numbers, and a parameter set twice (argparse's exit status 2, the reason on stderr)."""
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import main
+
   for args, says in ((["bogus=1"], "has no parameter 'bogus'; allowed: e0, speed, spin"),
                      (["spin=4.5,fast"], "must be numbers"), (["spin=4.5", "e0=0.3", "spin=8"], "spin is set twice")):
-    r = subprocess.run([sys.executable, script, "--climb", "--seconds", "0.04"] + [a for arg in args for a in ("--set", arg)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and says in r.stderr, r.stderr
+    with pytest.raises(SystemExit) as exit_:
+      main(["--climb", "--seconds", "0.04"] + [a for arg in args for a in ("--set", arg)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and says in err, err
 
 
 def test_legged_configuration_stands():

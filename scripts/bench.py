@@ -2,11 +2,13 @@
 """Throughput of the raw MJWarp step against `l2r_warp.Simulator.step` for the same model.
 
 Prints one JSON line per figure:
-  raw_mjwarp_step   mujoco_warp.step of the plain model (CUDA graph on GPU)
+  raw_mjwarp_step   mujoco_warp.step of the plain model, captured and replayed as the Simulator's
+                    step is (a CUDA graph on GPU, Warp's C++-replayed capture on the CPU)
   simulator_step    Simulator.step with the fluid kernel (air, or air and a pool with --water)
                     and the lock kernels on (half the worlds lock four joints), decimation 1
 with physics steps per second over all worlds and, for the simulator, its ratio to the raw
-step measured in the same run.
+step measured in the same run. --eager launches every kernel from Python instead (both figures):
+on the CPU that is what the capture saves (MJWarp's step is ~4,000 launches a control step).
 
   python scripts/bench.py --num-envs 4096 16384 --steps 300
 """
@@ -39,6 +41,7 @@ def parse_args(argv=None):
   p.add_argument("--timestep", type=float, default=0.004)
   p.add_argument("--water", action="store_true", help="add a pool the robot stands in")
   p.add_argument("--only", choices=["raw", "sim"], default=None)
+  p.add_argument("--eager", action="store_true", help="no capture: launch every kernel from Python (raw and simulator)")
   p.add_argument("--task", default=None, help="benchmark a task: raw MJWarp step of its model vs ReconfigEnv.step "
                  "with random actions (also counts crashes and non-finite resets)")
   p.add_argument("--env-steps", type=positive, default=None, help="with --task: total env steps (all worlds) to run")
@@ -70,13 +73,13 @@ def bench_raw(xml: str, n: int, args, device: str) -> float:
     d = mjw.put_data(mjm, mjd, nworld=n, nconmax=args.nconmax, njmax=args.njmax)
     rng = np.random.default_rng(0)
     d.ctrl.assign(rng.uniform(-1, 1, (n, mjm.nu)).astype(np.float32))
-    graph = None
-    if wp.get_device(device).is_cuda:
+    if args.eager:
+      run = lambda: mjw.step(m, d)  # noqa: E731
+    else:
       mjw.step(m, d)
       with wp.ScopedCapture() as cap:
         mjw.step(m, d)
-      graph = cap.graph
-    run = (lambda: wp.capture_launch(graph)) if graph is not None else (lambda: mjw.step(m, d))
+      run = lambda: wp.capture_launch(cap.graph)  # noqa: E731
     for _ in range(args.warmup):
       run()
     _sync(device)
@@ -97,7 +100,8 @@ def bench_sim(xml: str, n: int, args, device: str) -> tuple[float, dict]:
   from l2r_warp import Media, Simulator, WaterVolume
 
   media = Media(water=[WaterVolume(lo=(-50, -50, -1), hi=(50, 50, 0.2))] if args.water else [])
-  sim = Simulator(xml, n, device=device, media=media, check_overflow_every=0, njmax=args.njmax, nconmax=args.nconmax)
+  sim = Simulator(xml, n, device=device, media=media, check_overflow_every=0, njmax=args.njmax, nconmax=args.nconmax,
+                  graph=not args.eager)
   gen = torch.Generator(device="cpu").manual_seed(0)
   J = sim.num_locks
   mask = torch.zeros(n, J, dtype=torch.bool)
@@ -129,6 +133,7 @@ def bench_task(args, device: str, card: str):
   for n in args.num_envs:
     env = make_env(task, n, device=device)
     sim = env.sim
+    sim._use_graph = not args.eager  # before its first step: the capture happens there
     xml = sim.spec.to_xml()
     raw = bench_raw(xml, n, argparse.Namespace(**{**vars(args), "njmax": sim.njmax, "nconmax": args.nconmax}), device)
     steps = max(1, (args.env_steps or args.steps * n) // n)
@@ -162,7 +167,7 @@ def bench_task(args, device: str, card: str):
       "sim_step_physics_steps_per_s": round(sim_rate), "sim_ratio_vs_raw": round(sim_rate / raw, 3),
       "crashes": int(crashes.item()), "nonfinite_resets": int((env.nonfinite_resets - nonfinite0).item()),
       "finite": finite, "integrator": task.sim.integrator,
-      "timestep": task.sim.timestep, "decimation": task.sim.decimation, "device": card,
+      "timestep": task.sim.timestep, "decimation": task.sim.decimation, "device": card, "captured": not args.eager,
     }), flush=True)
 
 
@@ -179,7 +184,8 @@ def main(argv=None):
   if args.task:
     return bench_task(args, device, card)
   xml = quadruped_xml(timestep=args.timestep, integrator=args.integrator)
-  base = {"model": "quadruped-12-hinge", "integrator": args.integrator, "timestep": args.timestep, "device": card}
+  base = {"model": "quadruped-12-hinge", "integrator": args.integrator, "timestep": args.timestep, "device": card,
+          "captured": not args.eager}
   for n in args.num_envs:
     raw = None
     if args.only in (None, "raw"):

@@ -183,3 +183,35 @@ def test_power_limited_brake_removes_energy_at_the_power_limit():
   assert sim.qvel[0, 0].item() == pytest.approx(w, rel=2e-3)
   assert sim.qpos[0, 0].item() == pytest.approx(inertia * (w0 ** 3 - w ** 3) / (3 * power), rel=2e-3)
   assert sim.qvel[1, 0].item() == pytest.approx(w0, rel=1e-5)
+
+
+def test_captured_step_steps_exactly_as_eager_launches():
+  """The control step is captured once and replayed (Warp's CPU capture here, a CUDA graph on a
+  card): on a quadruped half in water (contacts, fluid forces, locks), with random actions, a
+  configuration transition, a servo change and a reset of one world between steps, the replayed
+  step gives bit-identical states to launching every kernel from Python. A kernel argument read
+  once at capture instead of from a device buffer (a value set between steps) would differ."""
+  from l2r_warp import Media, WaterVolume
+  from l2r_warp.models import quadruped_xml
+
+  def rollout(graph, n=3, steps=14):
+    sim = Simulator(quadruped_xml(), n, device="cpu", media=Media(water=[WaterVolume((-50, -50, -1), (50, 50, 0.2))]),
+                    graph=graph, njmax=128)
+    gen = torch.Generator().manual_seed(0)
+    sim.set_configuration(torch.rand(n, sim.num_locks, generator=gen) < 0.3, torch.rand(n, sim.num_locks, generator=gen) - 0.5)
+    out = []
+    for i in range(steps):
+      if i == 4:
+        sim.start_transition(torch.ones(1, sim.num_locks, dtype=torch.bool), torch.full((1, sim.num_locks), 0.2), env_ids=[1])
+      if i == 7:
+        sim.set_servo(torch.tensor([[40.0, 2.0, 1.0]] * sim.nu), env_ids=[0])
+      if i == 10:
+        sim.reset(env_ids=[2])
+      sim.step(torch.rand(n, sim.nu, generator=gen) * 2 - 1)
+      out.append(torch.cat([sim.qpos, sim.qvel], 1).clone())
+    return torch.stack(out), sim
+  eager, e = rollout(False)
+  replayed, r = rollout(True)
+  assert e._graph is None and r._graph is not None  # the default captures
+  assert (eager[5:, 1] - eager[4:-1, 1]).abs().max() > 1e-3  # it moves
+  assert torch.equal(replayed, eager), (replayed - eager).abs().max()

@@ -32,14 +32,22 @@ def refuse_earlier_checkpoints(p: argparse.ArgumentParser, dirs) -> None:
               "it, another --run-name, or remove the directory")
 
 
-def positive(v: str) -> int:
+def _int_at_least(v: str, lo: int, what: str) -> int:
   try:
     iv = int(v)
   except ValueError:
-    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v!r}") from None
-  if iv < 1:
-    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+    raise argparse.ArgumentTypeError(f"must be {what}, got {v!r}") from None
+  if iv < lo:
+    raise argparse.ArgumentTypeError(f"must be {what}, got {v}")
   return iv
+
+
+def positive(v: str) -> int:
+  return _int_at_least(v, 1, "a positive integer")
+
+
+def non_negative_int(v: str) -> int:
+  return _int_at_least(v, 0, "an integer >= 0")
 
 
 def positive_float(v: str) -> float:

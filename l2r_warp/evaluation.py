@@ -9,7 +9,9 @@ switching). Used by scripts/evaluate.py and scripts/compare.py.
 
 from __future__ import annotations
 
+import glob
 import os
+import re
 import statistics
 import time
 
@@ -25,7 +27,7 @@ class EvaluationError(ValueError):
 def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
              device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25,
              start_subtask: int | None = None, lookahead: float | None = None,
-             controllers: dict[int, str] | None = None) -> dict:
+             controllers: dict[int, str] | None = None, scheduler_checkpoint: int | None = None) -> dict:
   """S per episode for each seed (one episode per world, `episodes` worlds per seed), per-seed
   medians, their median and standard deviation across seeds, the switches made and where (x).
   All seeds run in one batch, each seed's group of worlds started from that seed
@@ -36,7 +38,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   metres (default: the task's SchedulerParams.lookahead), for a sweep of the ablation's rule.
   `controllers` {subtask: "PATH.py:NAME"}: scripted controllers in place of (or, where the run
   has none, as) those sub-tasks' primitives, in their expert configurations (modes primitive and
-  heuristic: a learned scheduler knows only its run's primitives)."""
+  heuristic: a learned scheduler knows only its run's primitives). `scheduler_checkpoint` (mode
+  hierarchy): the scheduler's model_<it>.pt to load instead of the latest, e.g. an earlier
+  iteration of a longer training."""
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, checkpoint_infos, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
@@ -49,6 +53,16 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   sched_dir = os.path.join(policy_dir, "scheduler")
   if mode == "hierarchy" and latest_checkpoint(sched_dir) is None:
     raise EvaluationError(f"mode hierarchy needs a scheduler checkpoint in {sched_dir} (train it with train/scheduler.py)")
+  if scheduler_checkpoint is not None:
+    if mode != "hierarchy":
+      raise EvaluationError(f"scheduler_checkpoint {scheduler_checkpoint} is the learned scheduler's: it needs mode "
+                            f"hierarchy, got {mode!r}")
+    ckpt = os.path.join(sched_dir, f"model_{scheduler_checkpoint}.pt")
+    if not os.path.isfile(ckpt):
+      its = sorted(int(m.group(1)) for f in glob.glob(os.path.join(sched_dir, "model_*.pt"))
+                   if (m := re.match(r"model_(\d+)\.pt$", os.path.basename(f))))
+      raise EvaluationError(f"scheduler_checkpoint {scheduler_checkpoint}: {ckpt} does not exist; {sched_dir} holds the "
+                            f"iterations {its}")
   if seconds is not None and seconds <= 0:
     raise EvaluationError(f"seconds must be > 0, got {seconds}")
   if episodes < 1:
@@ -93,7 +107,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     act = HeuristicScheduler(senv, lookahead=lookahead)
     results["lookahead"] = act.lookahead
   else:
-    ckpt = latest_checkpoint(sched_dir)
+    if scheduler_checkpoint is None:
+      ckpt = latest_checkpoint(sched_dir)
+    results["scheduler_checkpoint"] = os.path.basename(ckpt)
     cfg = checkpoint_infos(ckpt)["train_cfg"]
     runner = SchedulerRunner(senv, cfg, log_dir=None, device=e.sim.device)
     runner.load(ckpt, load_cfg=WEIGHTS_ONLY)  # also a compact checkpoint (no optimizer state)

@@ -17,7 +17,9 @@
 # compiles, when the file exists), SEED_RUN (a run directory whose subtask_<i>/ checkpoints, not its scheduler/, are copied
 # into the pipeline first, e.g. for PRIM_ITERATIONS="0 -" with --resume), DIAG_SUBTASK (a sub-task
 # index: that primitive is also evaluated from its own segment's start, e.g. 1 for the stairs
-# walker), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
+# walker), MID_CHECKPOINTS (scheduler iterations, e.g. "15 30": each model_<it>.pt is also evaluated
+# as a hierarchy, hierarchy_model_<it>.json, and comes home compact beside the latest, so a longer
+# training can be judged against its earlier checkpoints), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
 # that ends before the run also packs the latest checkpoints so far, partial_<dir>.tgz, with the logs and
 # the results finished so far in partial_small.tgz, and prints those results), and every
 # setting of scripts/reproduce.sh (TASKS names one task here; STOP_AFTER=primitives; SCHED_SECONDS=0: the
@@ -33,8 +35,8 @@ pack_small() {  # pack_small FILE: the logs and every small result so far (JSON,
 }
 results() {  # print what has been measured so far: the compare table, the diagnostic evaluation's medians
   [[ -n "$1" && -f "$1/compare.md" ]] && cat "$1/compare.md"
-  for j in "$1"/diag_subtask_*.json; do
-    [[ -f "$j" ]] && python -c "import json,sys; d=json.load(open(sys.argv[1])); print('[detached] diag', sys.argv[1].rsplit('/',1)[-1], \
+  for j in "$1"/diag_subtask_*.json "$1"/hierarchy_model_*.json; do
+    [[ -f "$j" ]] && python -c "import json,sys; d=json.load(open(sys.argv[1])); print('[detached] eval', sys.argv[1].rsplit('/',1)[-1], \
 'median S', d['median_S'], 'std across seeds', d['std_S_across_seeds'], 'per seed', {k: v['median_S'] for k, v in d['seeds'].items()})" "$j"
   done
 }
@@ -48,6 +50,9 @@ if [[ "$verb" == run ]]; then
   [[ -e "$RES/STARTED" ]] && { echo "[detached] $RES already holds a run (remove it first)" >&2; exit 2; }
   read -r -a tasks <<< "${TASKS:-car-leg-stairs}"
   ((${#tasks[@]} == 1)) || { echo "[detached] TASKS must name one task, got '${TASKS:-}'" >&2; exit 2; }
+  for it in ${MID_CHECKPOINTS:-}; do
+    [[ "$it" =~ ^(0|[1-9][0-9]*)$ ]] || { echo "[detached] MID_CHECKPOINTS entries must be integers >= 0, got '$it'" >&2; exit 2; }
+  done
   mkdir -p "$RES"
   if [[ -n "${WCACHE_TAR:-}" && -f "$WCACHE_TAR" ]]; then
     [[ -n "${WARP_CACHE_PATH:-}" ]] || { echo "[detached] WCACHE_TAR needs WARP_CACHE_PATH" >&2; exit 2; }
@@ -70,10 +75,20 @@ if [[ "$verb" == run ]]; then
         --start-subtask "$DIAG_SUBTASK" --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0 1 2} --json "$run/diag_subtask_$DIAG_SUBTASK.json" \
         > "$OUT_DIR/logs/diag.log" 2>&1 || echo "[detached] the diagnostic evaluation failed"
     fi
+    for it in ${MID_CHECKPOINTS:-}; do
+      python scripts/evaluate.py --task "$t" --policy "$run" --mode hierarchy --scheduler-checkpoint "$it" \
+        --episodes "${EPISODES:-64}" --seeds ${SEEDS:-0 1 2} ${EVAL_SECONDS:+--seconds "$EVAL_SECONDS"} --json "$run/hierarchy_model_$it.json" \
+        > "$OUT_DIR/logs/hierarchy_model_$it.log" 2>&1 || echo "[detached] the evaluation of scheduler model_$it failed"
+    done
     if [[ $rc == 0 && "${EXPORT:-1}" == 1 && "${STOP_AFTER:-}" != primitives && "${SCHED_SECONDS:-}" != 0 ]]; then
       python scripts/export_onnx.py --task "$t" --run "$run" --hierarchy > "$OUT_DIR/logs/export.log" 2>&1 || rc=3
     fi
     python scripts/compact_checkpoint.py "$run" "$OUT_DIR/compact" > "$OUT_DIR/logs/compact.log" 2>&1
+    for it in ${MID_CHECKPOINTS:-}; do
+      [[ -f "$run/scheduler/model_$it.pt" ]] && python -c "import sys; from l2r_warp.runner import compact_checkpoint; \
+compact_checkpoint(sys.argv[1], sys.argv[2], copy_compact=True)" "$run/scheduler/model_$it.pt" "$OUT_DIR/compact/scheduler/model_$it.pt" \
+        >> "$OUT_DIR/logs/compact.log" 2>&1
+    done
     [[ -n "${WARP_CACHE_PATH:-}" && -d "$WARP_CACHE_PATH" ]] && tar -cJf "$OUT_DIR/wcache.tar.xz" -C "$WARP_CACHE_PATH" .
     echo $rc > "$OUT_DIR/ALLDONE"' > "$RES/detached.log" 2>&1 < /dev/null &
   echo "[detached] started ${tasks[0]} in $RES (log: $RES/detached.log)"

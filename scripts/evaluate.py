@@ -5,6 +5,7 @@
   python scripts/evaluate.py ... --mode primitive --subtask 1     # one primitive, no switching
   python scripts/evaluate.py ... --mode primitive --subtask 1 --start-subtask 1   # ... from its sub-task's start
   python scripts/evaluate.py ... --mode heuristic                  # the rule-based scheduler
+  python scripts/evaluate.py ... --scheduler-checkpoint 15         # the scheduler's model_15.pt, not its latest
   python scripts/evaluate.py ... --mode heuristic --controller 1=examples/fly_walk_scripted.py:flight_policy
                                    # a scripted controller in place of sub-task 1's primitive
   python scripts/compare.py --task car-leg-stairs --policy RUN     # all of them, as a table
@@ -42,7 +43,7 @@ def add_rollout_args(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv=None) -> int:
-  from l2r_warp.cli import positive, resolve_task
+  from l2r_warp.cli import non_negative_int, positive, resolve_task
   from l2r_warp.evaluation import MODES, EvaluationError, evaluate, write_json
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -54,6 +55,8 @@ def main(argv=None) -> int:
                       "e.g. --mode primitive --subtask 1 --start-subtask 1: a primitive on its own sub-terrain")
   p.add_argument("--lookahead", type=float, default=None,
                  help="with --mode heuristic: how far ahead (m) it looks for the next sub-terrain (default: the task's)")
+  p.add_argument("--scheduler-checkpoint", type=non_negative_int, default=None, metavar="IT",
+                 help="with --mode hierarchy: load the scheduler's model_IT.pt instead of its latest checkpoint")
   p.add_argument("--controller", action="append", default=[], metavar="SUBTASK=PATH.py:NAME",
                  help="a scripted controller (env, step) -> actions in [-1, 1] in place of that sub-task's primitive, "
                       "in its expert configuration (modes primitive and heuristic; repeatable)")
@@ -74,7 +77,7 @@ def main(argv=None) -> int:
   try:
     results = evaluate(task, args.policy, args.mode, args.subtask, args.episodes, args.seeds, args.device, args.interval,
                        args.seconds, args.video, args.fps, start_subtask=args.start_subtask, lookahead=args.lookahead,
-                       controllers=controllers)
+                       controllers=controllers, scheduler_checkpoint=args.scheduler_checkpoint)
   except EvaluationError as err:
     p.error(str(err))
   write_json(results, args.json)

@@ -231,7 +231,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     out = tmp_path / f"{mode}.json"
     ev = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow", "--policy", str(rd),
           "--mode", mode, "--episodes", "2", "--seeds", "0", "1", "--seconds", "0.36", "--interval", "3", "--device", "cpu",
-          "--json", str(out)]
+          "--json", str(out)] + (["--scheduler-checkpoint", "0"] if mode == "hierarchy" else [])
     video = mode == "hierarchy" and ctypes.util.find_library("OSMesa") is not None
     if video:
       ev += ["--video", str(tmp_path / "hier.mp4"), "--fps", "25"]
@@ -248,6 +248,9 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     assert data["worlds"] == 2 * 2 and data["device"].startswith("cpu") and 0 < data["wall_clock_s"] < 900
     if mode == "primitive":
       assert data["seeds"]["0"]["switches"] == [0, 0]
+    if mode == "hierarchy":
+      assert data["scheduler_checkpoint"] == "model_0.pt"
+      hier = data
   # a primitive evaluated from its own sub-task's start (the lane, 3 m before it): 1 decision of 0.12 s
   # leaves it within 0.5 m of there; S still counts from the map's start
   from l2r_warp.evaluation import EvaluationError, evaluate
@@ -353,9 +356,29 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
                         "--json", str(tmp_path / "c.json")], capture_output=True, text=True, env=env, timeout=900)
   assert res.returncode == 0, res.stderr[-2000:]
   assert len(json.loads((tmp_path / "c.json").read_text())["seeds"]["0"]["S"]) == 2
+  # --scheduler-checkpoint: a later model_7.pt whose logits always pick the lane (configuration 1)
+  # is what a hierarchy loads by default (one switch in every world, at its first decision), and
+  # model_0.pt, named, gives the same episodes as when it was the latest
+  ck = torch.load(rd / "scheduler" / "model_0.pt", map_location="cpu", weights_only=False)
+  sd = ck["actor_state_dict"]
+  w, b = [k for k in sd if k.endswith("weight")][-1], [k for k in sd if k.endswith("bias")][-1]
+  sd[w].zero_()
+  sd[b].copy_(torch.tensor([-50.0, 50.0]))
+  torch.save(ck, rd / "scheduler" / "model_7.pt")
+  kw = dict(episodes=2, seeds=[0, 1], device="cpu", interval=3, seconds=0.36)
+  r7 = evaluate(narrow, str(rd), "hierarchy", **kw)
+  assert r7["scheduler_checkpoint"] == "model_7.pt" and r7["seeds"]["0"]["switches"] == [1, 1], r7["seeds"]["0"]
+  r0 = evaluate(narrow, str(rd), "hierarchy", scheduler_checkpoint=0, **kw)
+  assert r0["scheduler_checkpoint"] == "model_0.pt"
+  assert hier["seeds"]["0"]["switches"] == [0, 0]  # the heuristic's clone stays the car on the plane: it tells them apart
+  assert all(r0["seeds"][k][f] == hier["seeds"][k][f] for k in "01" for f in ("S", "switches", "switch_x")), (r0, hier)
+  with pytest.raises(EvaluationError, match=r"scheduler_checkpoint 5: .*model_5.pt does not exist; .* holds the iterations \[0, 7\]"):
+    evaluate(narrow, str(rd), "hierarchy", scheduler_checkpoint=5, **kw)
+  with pytest.raises(EvaluationError, match="scheduler_checkpoint 0 is the learned scheduler's: it needs mode hierarchy"):
+    evaluate(narrow, str(rd), "heuristic", scheduler_checkpoint=0, **kw)
 
 
-def test_scheduler_cli_rejects_bad_input(tmp_path):
+def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
   env = dict(os.environ, PYTHONPATH=ROOT)
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
                         "--primitives", str(tmp_path / "missing")], capture_output=True, text=True, env=env, timeout=120)
@@ -375,6 +398,13 @@ def test_scheduler_cli_rejects_bad_input(tmp_path):
                         "--policy", str(tmp_path), "--controller", "x.py:f", "--json", str(tmp_path / "e.json")],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "--controller is given as SUBTASK=PATH.py:NAME, got 'x.py:f'" in res.stderr, res.stderr
+  sys.path.insert(0, os.path.join(ROOT, "scripts"))
+  from evaluate import main as evaluate_main
+
+  with pytest.raises(SystemExit) as exit_:
+    evaluate_main(["--task", "car-leg-narrow", "--policy", str(tmp_path), "--scheduler-checkpoint", "-1", "--json", "e.json"])
+  err = capsys.readouterr().err
+  assert exit_.value.code == 2 and "--scheduler-checkpoint: must be an integer >= 0, got -1" in err, err
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--scheduler-init", "uniform",
                         "--scheduler-init-decisions", "3"],
                        capture_output=True, text=True, env=env, timeout=120)
@@ -685,6 +715,8 @@ def test_detached_rejects_bad_input(tmp_path):
   res_dir = tmp_path / "res"
   env = dict(os.environ, RES=str(res_dir))
   for args, extra, msg in [(["run"], {"TASKS": "car-leg-stairs fly-walk-mount"}, "TASKS must name one task"),
+                           (["run"], {"TASKS": "fly-walk-mount", "MID_CHECKPOINTS": "15 last"},
+                            "MID_CHECKPOINTS entries must be integers >= 0, got 'last'"),
                            (["poll", "60"], {}, f"nothing started in {res_dir}"),
                            (["poll", "ten"], {}, "poll SECONDS must be an integer, got 'ten'"),
                            (["launch"], {}, "usage: bash scripts/detached.sh run | poll SECONDS")]:
@@ -700,8 +732,8 @@ def test_detached_rejects_bad_input(tmp_path):
 
 
 def test_detached_partial_poll_returns_finished_results(tmp_path):
-  """A PARTIAL poll of a run still going (the export, say) prints the compare table and the
-  diagnostic evaluation's medians once they exist and packs them with the logs into
+  """A PARTIAL poll of a run still going (the export, say) prints the compare table, the
+  diagnostic evaluation's and the MID_CHECKPOINTS evaluations' medians once they exist and packs them with the logs into
   partial_small.tgz: a lease that ends before the run still brings its numbers back."""
   import tarfile
 
@@ -717,15 +749,19 @@ def test_detached_partial_poll_returns_finished_results(tmp_path):
   (run / "scheduler" / "run.json").write_text("{}")
   (run / "diag_subtask_1.json").write_text(json.dumps({"median_S": 0.531, "std_S_across_seeds": 0.002,
                                                        "seeds": {"0": {"median_S": 0.53}, "1": {"median_S": 0.532}}}))
+  (run / "hierarchy_model_15.json").write_text(json.dumps({"median_S": 0.456, "std_S_across_seeds": 0.005,
+                                                           "seeds": {"0": {"median_S": 0.456}}}))  # MID_CHECKPOINTS="15"
   env = dict(os.environ, RES=str(res_dir), COLLECT=str(collect), PARTIAL="1")
   res = subprocess.run(["bash", os.path.join(ROOT, "scripts", "detached.sh"), "poll", "0"], capture_output=True,
                        text=True, env=env, timeout=120)
   assert res.returncode == 0 and "[detached] still running" in res.stdout, res.stdout + res.stderr
-  assert "| hierarchy | 0.5400 |" in res.stdout and "diag diag_subtask_1.json median S 0.531" in res.stdout, res.stdout
+  assert "| hierarchy | 0.5400 |" in res.stdout and "eval diag_subtask_1.json median S 0.531" in res.stdout, res.stdout
+  assert "eval hierarchy_model_15.json median S 0.456" in res.stdout, res.stdout
   with tarfile.open(collect / "partial_small.tgz") as t:
     names = set(t.getnames())
   assert {"logs/export.log", "runs/car-leg-stairs/pipeline/compare.md", "runs/car-leg-stairs/pipeline/compare.json",
-          "runs/car-leg-stairs/pipeline/diag_subtask_1.json", "runs/car-leg-stairs/pipeline/scheduler/run.json"} <= names
+          "runs/car-leg-stairs/pipeline/diag_subtask_1.json", "runs/car-leg-stairs/pipeline/hierarchy_model_15.json",
+          "runs/car-leg-stairs/pipeline/scheduler/run.json"} <= names
 
 
 def test_side_by_side_rejects_bad_input(tmp_path):

@@ -9,15 +9,17 @@ import os
 import re
 
 
+def checkpoint_iterations(run_dir: str) -> list[int]:
+  """The <it> of every model_<it>.pt in the run directory, ascending."""
+  found = (re.match(r"model_(\d+)\.pt$", os.path.basename(p)) for p in glob.glob(os.path.join(run_dir, "model_*.pt")))
+  return sorted(int(m.group(1)) for m in found if m)
+
+
 def latest_checkpoint(run_dir: str) -> str | None:
   """The run directory's model_<it>.pt with the highest <it> (None if it has none): the checkpoint
   that evaluation, export, the scheduler and --resume load."""
-  found = []
-  for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
-    m = re.match(r"model_(\d+)\.pt$", os.path.basename(p))
-    if m:
-      found.append((int(m.group(1)), p))
-  return max(found)[1] if found else None
+  its = checkpoint_iterations(run_dir)
+  return os.path.join(run_dir, f"model_{its[-1]}.pt") if its else None
 
 
 def refuse_earlier_checkpoints(p: argparse.ArgumentParser, dirs) -> None:

@@ -9,9 +9,7 @@ switching). Used by scripts/evaluate.py and scripts/compare.py.
 
 from __future__ import annotations
 
-import glob
 import os
-import re
 import statistics
 import time
 
@@ -41,6 +39,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   heuristic: a learned scheduler knows only its run's primitives). `scheduler_checkpoint` (mode
   hierarchy): the scheduler's model_<it>.pt to load instead of the latest, e.g. an earlier
   iteration of a longer training."""
+  from l2r_warp.cli import checkpoint_iterations
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, checkpoint_infos, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
@@ -59,10 +58,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
                             f"hierarchy, got {mode!r}")
     ckpt = os.path.join(sched_dir, f"model_{scheduler_checkpoint}.pt")
     if not os.path.isfile(ckpt):
-      its = sorted(int(m.group(1)) for f in glob.glob(os.path.join(sched_dir, "model_*.pt"))
-                   if (m := re.match(r"model_(\d+)\.pt$", os.path.basename(f))))
       raise EvaluationError(f"scheduler_checkpoint {scheduler_checkpoint}: {ckpt} does not exist; {sched_dir} holds the "
-                            f"iterations {its}")
+                            f"iterations {checkpoint_iterations(sched_dir)}")
   if seconds is not None and seconds <= 0:
     raise EvaluationError(f"seconds must be > 0, got {seconds}")
   if episodes < 1:

@@ -6,7 +6,8 @@ One control step (`step()`) is `decimation` physics steps; each physics step run
   -> mujoco_warp.step, whose passive callback runs kernels/fluid.py at every integrator stage.
 The whole control step is captured once and replayed: a CUDA graph on CUDA, Warp's CPU capture
 (replayed in C++, ~20x faster than launching MJWarp's ~4,000 kernels a step from Python) on the
-CPU; both step exactly as eager launches do. Nothing in `step()` copies to the host. State is exposed as zero-copy torch views (`qpos`, `qvel`, ...).
+CPU; both step exactly as eager launches do. Nothing in `step()` copies to the host. State is
+exposed as zero-copy torch views (`qpos`, `qvel`, ...).
 """
 
 from __future__ import annotations
@@ -434,7 +435,7 @@ class Simulator:
     with self._scoped():
       if self._use_graph:
         if self._graph is None:
-          self._physics_step()  # compile and warm up outside the capture (which on neither device executes)
+          self._physics_step()  # compile and warm up outside the capture, which records without executing
           with wp.ScopedCapture(device=self.wp_device) as cap:
             self._physics_step()
           self._graph = cap.graph

@@ -19,7 +19,8 @@
 # index: that primitive is also evaluated from its own segment's start, e.g. 1 for the stairs
 # walker), MID_CHECKPOINTS (scheduler iterations, e.g. "15 30": each model_<it>.pt is also evaluated
 # as a hierarchy, hierarchy_model_<it>.json, and comes home compact beside the latest, so a longer
-# training can be judged against its earlier checkpoints), EXPORT (1: export the hierarchy to ONNX after compare, the default), PARTIAL (1: a poll
+# training can be judged against its earlier checkpoints), EXPORT (1: export the hierarchy to ONNX
+# after compare, the default), PARTIAL (1: a poll
 # that ends before the run also packs the latest checkpoints so far, partial_<dir>.tgz, with the logs and
 # the results finished so far in partial_small.tgz, and prints those results), and every
 # setting of scripts/reproduce.sh (TASKS names one task here; STOP_AFTER=primitives; SCHED_SECONDS=0: the
@@ -33,7 +34,7 @@ pack_small() {  # pack_small FILE: the logs and every small result so far (JSON,
   tar -czf "$1" -C "$RES" logs detached.log $(cd "$RES" && ls -d runs/*/pipeline/*.json runs/*/pipeline/*.md \
     runs/*/pipeline/*/*.json 2>/dev/null) 2>/dev/null
 }
-results() {  # print what has been measured so far: the compare table, the diagnostic evaluation's medians
+results() {  # print what has been measured so far: the compare table, the diagnostic and MID_CHECKPOINTS evaluations' medians
   [[ -n "$1" && -f "$1/compare.md" ]] && cat "$1/compare.md"
   for j in "$1"/diag_subtask_*.json "$1"/hierarchy_model_*.json; do
     [[ -f "$j" ]] && python -c "import json,sys; d=json.load(open(sys.argv[1])); print('[detached] eval', sys.argv[1].rsplit('/',1)[-1], \

@@ -27,7 +27,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
              start_subtask: int | None = None, lookahead: float | None = None,
              controllers: dict[int, str] | None = None, scheduler_checkpoint: int | None = None) -> dict:
   """S per episode for each seed (one episode per world, `episodes` worlds per seed), per-seed
-  medians, their median and standard deviation across seeds, the switches made and where (x).
+  medians, their median and standard deviation across seeds, the mean S (per seed and over every
+  episode), the switches made and where (x).
   All seeds run in one batch, each seed's group of worlds started from that seed
   (ReconfigEnv.reset_seeded): a seed's episodes do not depend on which other seeds run.
   `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
@@ -148,7 +149,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   S = torch.where(finished, S, (e.sim.qpos[:, 0].cpu() - e.x_map_start) / e.L_map)
   for g, seed in enumerate(seeds):
     s_list = [round(float(v), 4) for v in S[g * E:(g + 1) * E]]
-    results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list),
+    results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list), "mean_S": statistics.mean(s_list),
                                    "switches": [len(s) for s in switches[g * E:(g + 1) * E]],
                                    "switch_x": switches[g * E:(g + 1) * E]}
   results["device"] = _card(e.sim.device)
@@ -157,6 +158,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   medians = [v["median_S"] for v in results["seeds"].values()]
   results["median_S"] = statistics.median(medians)
   results["std_S_across_seeds"] = statistics.pstdev(medians) if len(medians) > 1 else 0.0
+  # the mean over every episode (each seed has as many): unlike the median, it sees a minority of
+  # episodes that end far from the rest, e.g. a quarter in which a rule never switches
+  results["mean_S"] = statistics.mean(x for v in results["seeds"].values() for x in v["S"])
   results["mean_switches"] = statistics.mean(n for v in results["seeds"].values() for n in v["switches"])
   return results
 

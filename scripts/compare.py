@@ -7,9 +7,10 @@ and each single primitive, over the task's full horizon from the map's start.
 
 Writes all evaluations as one JSON ({"runs": {name: evaluate.py's JSON}, "best_primitive",
 "hierarchy_beats" (by the median over seeds), "hierarchy_beats_every_seed" (higher at each
-seed), "training": each component's run.json (command, card, iterations, env steps,
-wall-clock)}) and a markdown table (median S over seeds, its std across seeds, mean switches per
-episode), printed and, with --markdown, written to a file. Without a scheduler
+seed), "hierarchy_beats_by_mean" (by the mean S over every episode), "training": each
+component's run.json (command, card, iterations, env steps, wall-clock)}) and a markdown table
+(median S over seeds, its std across seeds, the mean S, mean switches per episode), printed and,
+with --markdown, written to a file. Without a scheduler
 checkpoint the hierarchy row is left out. --lookaheads 5 adds the heuristic looking 5 m ahead (a
 rule keyed to where the previous primitive stops, e.g. fly-walk-mount's walker at the tunnel's
 exit, 3.6 m short of the drone's sub-task, which the task's 2-m rule never reaches).
@@ -60,10 +61,11 @@ def training_table(training: dict) -> str:
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
-  lines = [f"| {task_id} | median S | std across seeds | switches / episode | evaluation (s) |",
-           "|---|---:|---:|---:|---:|"]
+  lines = [f"| {task_id} | median S | std across seeds | mean S | switches / episode | evaluation (s) |",
+           "|---|---:|---:|---:|---:|---:|"]
   for name, r in runs.items():
-    lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {r['mean_switches']:.2f} | "
+    mean = f"{r['mean_S']:.4f}" if "mean_S" in r else "-"  # evaluations from before session 32 have none
+    lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {mean} | {r['mean_switches']:.2f} | "
                  f"{r.get('wall_clock_s', float('nan')):.0f} |")
   if summary.get("hierarchy_beats") is not None:
     lines.append("")
@@ -71,6 +73,10 @@ def table(task_id: str, runs: dict, summary: dict) -> str:
     lines.append(f"Best single primitive: {summary['best_primitive']}. Hierarchy beats it: {b['best_primitive']} "
                  f"(at every seed: {e['best_primitive']}); beats the heuristic: {b['heuristic']} (at every seed: "
                  f"{e['heuristic']}).")
+    m = summary.get("hierarchy_beats_by_mean")
+    if m is not None:
+      lines.append(f"By the mean S over every episode: beats the best primitive {m['best_primitive']}, "
+                   f"the heuristic {m['heuristic']}.")
   return "\n".join(lines) + "\n"
 
 
@@ -119,6 +125,10 @@ def main(argv=None) -> int:
     hs = runs["hierarchy"]["seeds"]
     higher = lambda other: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)  # noqa: E731
     summary["hierarchy_beats_every_seed"] = {"best_primitive": higher(best), "heuristic": all(higher(k) for k in rules)}
+    # the mean sees a minority of episodes that the median does not (a rule that never fires in some)
+    hm = runs["hierarchy"]["mean_S"]
+    summary["hierarchy_beats_by_mean"] = {"best_primitive": hm > prims[best]["mean_S"],
+                                          "heuristic": all(hm > runs[k]["mean_S"] for k in rules)}
   training = training_info(args.policy, subtasks)
   write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary, "training": training}, args.json)
   md = table(task.id, runs, summary) + training_table(training)

@@ -38,7 +38,7 @@ results() {  # print what has been measured so far: the compare table, the diagn
   [[ -n "$1" && -f "$1/compare.md" ]] && cat "$1/compare.md"
   for j in "$1"/diag_subtask_*.json "$1"/hierarchy_model_*.json; do
     [[ -f "$j" ]] && python -c "import json,sys; d=json.load(open(sys.argv[1])); print('[detached] eval', sys.argv[1].rsplit('/',1)[-1], \
-'median S', d['median_S'], 'std across seeds', d['std_S_across_seeds'], 'per seed', {k: v['median_S'] for k, v in d['seeds'].items()})" "$j"
+'median S', d['median_S'], 'std across seeds', d['std_S_across_seeds'], 'per seed', {k: v['median_S'] for k, v in d['seeds'].items()}, 'mean S', d.get('mean_S'))" "$j"
   done
 }
 pack_dirs() {  # pack_dirs SRC PREFIX: one $COLLECT/PREFIX<dir>.tgz per directory under SRC (each under 16 MB)

@@ -13,7 +13,8 @@
 --policy is a pipeline run directory (subtask_<i>/ primitives, scheduler/ for the hierarchy).
 Each seed rolls out --episodes worlds for one episode; S = (x - x_map_start) / L_map at the
 episode's end (crash or horizon). The JSON holds S per episode, per-seed medians, their median
-and standard deviation across seeds, and the switches made and where (x). --video FILE.mp4
+and standard deviation across seeds, the mean S (per seed and over every episode), and the
+switches made and where (x). --video FILE.mp4
 renders world 0's episode of the first seed with a tracking camera.
 """
 

@@ -311,8 +311,15 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   assert c["hierarchy_beats"]["best_primitive"] == (c["runs"]["hierarchy"]["median_S"] > max(prim.values()))
   h0, b0 = c["runs"]["hierarchy"]["seeds"]["0"]["median_S"], c["runs"][c["best_primitive"]]["seeds"]["0"]["median_S"]
   assert c["hierarchy_beats_every_seed"]["best_primitive"] == (h0 > b0)  # one seed here
+  # the mean over every episode, beside the median: it sees the episodes far from the rest
+  for r in c["runs"].values():
+    every = [x for v in r["seeds"].values() for x in v["S"]]
+    assert abs(r["mean_S"] - sum(every) / len(every)) < 1e-9
+    assert all(abs(v["mean_S"] - sum(v["S"]) / len(v["S"])) < 1e-9 for v in r["seeds"].values())
+  assert c["hierarchy_beats_by_mean"]["heuristic"] == (c["runs"]["hierarchy"]["mean_S"] > c["runs"]["heuristic"]["mean_S"])
   md = (rd / "compare.md").read_text()
   assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md and "| evaluation (s) |" in md
+  assert "| mean S |" in md and "By the mean S over every episode" in md
   # what a results table needs of each training: command, card, iterations, env steps, wall-clock
   tr = c["training"]
   assert list(tr) == ["primitive 0", "primitive 1", "scheduler"]
@@ -825,3 +832,85 @@ def test_a_new_training_refuses_a_directory_with_earlier_checkpoints(tmp_path):
                        timeout=60)
   assert res.returncode == 2 and f"SEED_RUN {seed} has no subtask_<i>/" in res.stderr, res.stderr
   assert not (tmp_path / "res" / "STARTED").exists()
+
+
+def _sweep_module():
+  sys.path.insert(0, os.path.join(ROOT, "scripts"))
+  import sweep_scheduler
+
+  return sweep_scheduler
+
+
+def test_sweep_scheduler_rejects_bad_input(tmp_path, capsys):
+  """scripts/sweep_scheduler.py checks everything before it trains: NAME=FLAGS variants with plain,
+  unique names (not 'best'), none setting what the sweep owns, flags that train/scheduler.py takes,
+  disjoint selection and report seeds, a primitives run directory, and an --out without a sweep.
+  Each is exit status 2 with a message naming the value, and --out stays untouched."""
+  sw = _sweep_module()
+  out = tmp_path / "sw"
+  prims = os.path.join(ROOT, "pretrained", "car-leg-stairs")
+  base = ["--task", "car-leg-stairs", "--primitives", prims, "--out", str(out), "--select-seeds", "3", "4",
+          "--report-seeds", "0"]
+  for flags, msg in [([], "give at least one --variant NAME=FLAGS"),
+                     (["--variant", "a"], "--variant is given as NAME=FLAGS (FLAGS may be empty: NAME=), got 'a'"),
+                     (["--variant", "a b=--small"], "--variant name must be letters, digits and _.+-"),
+                     (["--variant", "a=", "--variant", "a=--small"], "got a more than once"),
+                     (["--variant", "best="], "--variant name 'best' is taken"),
+                     (["--variant", "a=--primitives /x"], "--variant a: --primitives is set by the sweep itself"),
+                     (["--variant", "a=--log-dir=/x"], "--variant a: --log-dir is set by the sweep itself"),
+                     (["--variant", "a='--small"], "--variant a: its flags \"'--small\" do not parse"),
+                     (["--variant", "a=--learning-rate 0"], "--variant a: train/scheduler.py refuses its flags"),
+                     (["--variant", "a=", "--report-seeds", "4", "5"], "must be disjoint"),
+                     (["--variant", "a=", "--primitives", str(tmp_path)], "is not a run directory with subtask_<i>/")]:
+    with pytest.raises(SystemExit) as exit_:
+      sw.main([*base, *flags])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and msg in err, (flags, err)
+    assert not out.exists()
+  out.mkdir()
+  (out / "sweep.json").write_text("{}")
+  with pytest.raises(SystemExit) as exit_:
+    sw.main([*base, "--variant", "a="])
+  assert exit_.value.code == 2 and "already holds a sweep" in capsys.readouterr().err
+
+
+def test_sweep_scheduler_chooses_on_selection_seeds():
+  """The chosen checkpoint is the best by the selection seeds' median S (a tie: the later one), and
+  'beats the heuristic' is compare.py's two readings: by the median over seeds, and at every seed."""
+  sw = _sweep_module()
+  sel = {"0": {"median_S": 0.45}, "5": {"median_S": 0.47}, "10": {"median_S": 0.47}, "15": {"median_S": 0.21}}
+  assert sw.choose_checkpoint(sel) == 10
+  with pytest.raises(ValueError, match="no checkpoint was evaluated"):
+    sw.choose_checkpoint({})
+  heur = {"median_S": 0.46, "per_seed": {"0": 0.44, "1": 0.47, "2": 0.46}}
+  assert sw.beats({"median_S": 0.47, "per_seed": {"0": 0.45, "1": 0.48, "2": 0.47}}, heur) == (True, True)
+  assert sw.beats({"median_S": 0.47, "per_seed": {"0": 0.45, "1": 0.46, "2": 0.47}}, heur) == (True, False)
+  assert sw.beats({"median_S": 0.46, "per_seed": {"0": 0.45, "1": 0.48, "2": 0.46}}, heur) == (False, False)
+  with pytest.raises(ValueError, match="seeds differ"):
+    sw.beats({"median_S": 0.5, "per_seed": {"3": 0.5}}, heur)
+
+
+def test_sweep_scheduler_end_to_end(tmp_path):
+  """A one-variant sweep at toy sizes (2 worlds, one iteration, 1-s evaluations, CPU): the training
+  over a copy of the primitives, its checkpoint judged on the selection seed only, then the chosen
+  checkpoint and the heuristic on the report seed only, the training's scalars read back, and the
+  chosen scheduler compact in best/scheduler/."""
+  sw = _sweep_module()
+  out = tmp_path / "sw"
+  rc = sw.main(["--task", "car-leg-stairs", "--primitives", os.path.join(ROOT, "pretrained", "car-leg-stairs"),
+                "--out", str(out), "--num-envs", "2", "--max-iterations", "1", "--save-interval", "1", "--small",
+                "--device", "cpu", "--variant", "a=--init-decisions 1", "--select-seeds", "7", "--report-seeds", "0",
+                "--episodes", "1", "--eval-seconds", "1"])
+  s = json.loads((out / "sweep.json").read_text())
+  v = s["variants"]["a"]
+  assert rc == 0, (out / "a" / "train.log").read_text()[-2000:]
+  assert v["train_rc"] == 0 and v["iterations"] == [0] and v["chosen"] == 0
+  assert list(v["select"]["0"]["per_seed"]) == ["7"]  # chosen on the selection seed ...
+  assert list(v["report_chosen"]["per_seed"]) == ["0"] and list(s["heuristic"]["per_seed"]) == ["0"]  # ... reported on the other
+  assert v["report_last"] == v["report_chosen"]  # one checkpoint: the last is the chosen one
+  rep = json.loads((out / "a" / "report_model_0.json").read_text())
+  assert v["report_chosen"]["mean_S"] == rep["mean_S"] and v["report_chosen"]["median_S"] == rep["median_S"]
+  assert len(v["scalars"]["learning_rate"]) == 1 and len(v["scalars"]["entropy"]) == 1
+  assert s["best"] == {"variant": "a", "iteration": 0}
+  assert torch.load(out / "best" / "scheduler" / "model_0.pt", weights_only=False)["compact"]
+  assert (out / "best" / "scheduler" / "warm_start.json").exists() and "| a |" in (out / "sweep.md").read_text()

@@ -31,7 +31,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   episode), the switches made and where (x).
   All seeds run in one batch, each seed's group of worlds started from that seed
   (ReconfigEnv.reset_seeded): a seed's episodes do not depend on which other seeds run.
-  `video`: render world 0's episode of the first seed to this mp4 (needs MUJOCO_GL set).
+  `video`: record world 0's episode of the first seed to this .mp4 (needs MUJOCO_GL set) or USD
+  stage (.usd, .usda, .usdc: the [usd] extra, no OpenGL).
   `start_subtask`: start where that sub-task starts (e.g. a primitive on its own sub-terrain,
   at full height); S is still measured from the map's start. `lookahead`: the heuristic's, in
   metres (default: the task's SchedulerParams.lookahead), for a sweep of the ablation's rule.
@@ -50,6 +51,13 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     raise EvaluationError(f"mode must be one of {MODES}, got {mode!r}")
   if not os.path.isdir(policy_dir):
     raise EvaluationError(f"policy {policy_dir!r} is not a directory")
+  if video is not None:  # before anything is built: the suffix picks the recorder
+    from l2r_warp.viz import check_recording_path
+
+    try:
+      check_recording_path(video)
+    except ValueError as err:
+      raise EvaluationError(f"video: {err}") from None
   sched_dir = os.path.join(policy_dir, "scheduler")
   if mode == "hierarchy" and latest_checkpoint(sched_dir) is None:
     raise EvaluationError(f"mode hierarchy needs a scheduler checkpoint in {sched_dir} (train it with train/scheduler.py)")
@@ -167,11 +175,11 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
 
 def _record_world0(senv, path: str, fps: int, finished: torch.Tensor):
   """Hooks a Recorder on the scheduler env's control steps: world 0 until its episode ends."""
-  from l2r_warp.viz import Recorder, robot_span
+  from l2r_warp.viz import open_recorder, robot_span
 
   e = senv.env
   every = max(1, int(round(1.0 / (fps * e.dt))))
-  rec = Recorder(e.sim.mjm, path, 1.0 / (e.dt * every), distance=3 * robot_span(e.sim.xpos[0].cpu().numpy()))
+  rec = open_recorder(e.sim.mjm, path, 1.0 / (e.dt * every), distance=3 * robot_span(e.sim.xpos[0].cpu().numpy()))
   count = [0]
 
   def observe(dones):

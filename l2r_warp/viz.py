@@ -1,5 +1,6 @@
 """Offscreen video of one world with a tracking camera (headless: set MUJOCO_GL=osmesa or egl
-before mujoco is imported). Used by scripts/render.py and scripts/evaluate.py --video."""
+before mujoco is imported), or its USD stage (l2r_warp.usd, no OpenGL). Used by scripts/render.py
+and scripts/evaluate.py --video."""
 
 from __future__ import annotations
 
@@ -12,6 +13,27 @@ def robot_span(xpos: np.ndarray) -> float:
   """The robot's extent (m) from its bodies' world positions (body 0, the world, excluded)."""
   pts = np.asarray(xpos)[1:]
   return max(0.1, float(np.linalg.norm(pts.max(0) - pts.min(0))))
+
+
+def check_recording_path(path: str) -> str:
+  """'mp4' or 'usd' by the path's suffix; ValueError naming the path and what is allowed."""
+  from l2r_warp.usd import USD_SUFFIXES, is_usd
+
+  if is_usd(path):
+    return "usd"
+  if os.path.splitext(path)[1].lower() == ".mp4":
+    return "mp4"
+  raise ValueError(f"a recording is an .mp4 video or a USD stage ({', '.join(USD_SUFFIXES)}), got {path!r}")
+
+
+def open_recorder(mjm, path: str, fps: float = 25.0, width: int = 640, height: int = 360, distance: float = 3.0):
+  """A Recorder (mp4) or a UsdRecorder for `path`, by its suffix; both take add(qpos, qvel) and
+  close(keep), and write their file atomically on close."""
+  if check_recording_path(path) == "usd":
+    from l2r_warp.usd import UsdRecorder
+
+    return UsdRecorder(mjm, path, fps)
+  return Recorder(mjm, path, fps, width, height, distance=distance)
 
 
 class Recorder:

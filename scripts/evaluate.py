@@ -15,7 +15,8 @@ Each seed rolls out --episodes worlds for one episode; S = (x - x_map_start) / L
 episode's end (crash or horizon). The JSON holds S per episode, per-seed medians, their median
 and standard deviation across seeds, the mean S (per seed and over every episode), and the
 switches made and where (x). --video FILE.mp4
-renders world 0's episode of the first seed with a tracking camera.
+renders world 0's episode of the first seed with a tracking camera; --video FILE.usd records
+it as a USD stage instead (Newton's USD writer; open it in usdview, Omniverse or Blender).
 """
 
 from __future__ import annotations
@@ -25,7 +26,10 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-if "--video" in sys.argv:  # headless rendering; must be chosen before mujoco is imported
+_video = [a.split("=", 1)[1] if "=" in a else (sys.argv[i + 1:] or [""])[0]
+          for i, a in enumerate(sys.argv) if a == "--video" or a.startswith("--video=")]
+if _video and not _video[-1].lower().endswith((".usd", ".usda", ".usdc")):  # a USD stage needs no OpenGL
+  # headless rendering; must be chosen before mujoco is imported
   os.environ.setdefault("MUJOCO_GL", "osmesa")
   if os.environ["MUJOCO_GL"] == "osmesa":
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -62,8 +66,9 @@ def main(argv=None) -> int:
                  help="a scripted controller (env, step) -> actions in [-1, 1] in place of that sub-task's primitive, "
                       "in its expert configuration (modes primitive and heuristic; repeatable)")
   p.add_argument("--json", required=True)
-  p.add_argument("--video", default=None, help="also render world 0's episode of the first seed to this .mp4 "
-                 "(headless: OSMesa or EGL; needs the [render] extra)")
+  p.add_argument("--video", default=None, help="also record world 0's episode of the first seed: FILE.mp4 rendered "
+                 "(headless: OSMesa or EGL; needs the [render] extra), or FILE.usd/.usda/.usdc, a USD stage of "
+                 "every geom's pose at each frame (no OpenGL; needs the [usd] extra)")
   p.add_argument("--fps", type=positive, default=25)
   args = p.parse_args(argv)
   task = resolve_task(p, args)

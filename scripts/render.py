@@ -4,6 +4,7 @@
   python scripts/render.py --task car-leg-stairs --config expert --out car.mp4
   python scripts/render.py --task fly-walk-mount --subtask 1 --policy runs/.../subtask_1/onnx --out fly.mp4
   python scripts/render.py --task wheel-leg --still docs/wheel-leg.png   # one wide picture
+  python scripts/render.py --task car-leg-stairs --config expert --out car.usd   # a USD stage, no OpenGL
 
 --config expert: the sub-task's domain-expert configuration, actions from --action (constant);
 free: no locks. --policy DIR: an exported primitive (mask/angle/control ONNX files, run with
@@ -31,14 +32,22 @@ def parse_args(argv=None):
   p.add_argument("--config", choices=["expert", "free"], default="expert")
   p.add_argument("--action", type=float, default=0.0, help="constant action without --policy")
   p.add_argument("--seconds", type=float, default=None, help="default: the task's horizon")
-  p.add_argument("--out", default=None, help="video file (.mp4)")
+  p.add_argument("--out", default=None, help="video file (.mp4), or a USD stage (.usd, .usda, .usdc; the [usd] "
+                 "extra, no OpenGL)")
   p.add_argument("--still", default=None, help="write one wide PNG of the map and robot instead of a video")
   p.add_argument("--width", type=int, default=640)
   p.add_argument("--height", type=int, default=360)
   p.add_argument("--fps", type=int, default=25)
   args = p.parse_args(argv)
   if not args.out and not args.still:
-    p.error("give --out FILE.mp4 or --still FILE.png")
+    p.error("give --out FILE.mp4 (or FILE.usd) or --still FILE.png")
+  if args.out:
+    from l2r_warp.viz import check_recording_path
+
+    try:
+      check_recording_path(args.out)
+    except ValueError as err:
+      p.error(f"--out: {err}")
   return p, args
 
 
@@ -48,7 +57,7 @@ def main(argv=None) -> int:
   import torch
 
   from l2r_warp.env import make_env
-  from l2r_warp.viz import Recorder, robot_span
+  from l2r_warp.viz import Recorder, open_recorder, robot_span
   from l2r_warp.cli import resolve_task
 
   task = resolve_task(parser, args)
@@ -90,7 +99,7 @@ def main(argv=None) -> int:
   seconds = args.seconds or task.horizon
   steps = int(round(seconds / env.dt))
   every = max(1, int(round(1.0 / (args.fps * env.dt))))
-  rec = Recorder(mjm, args.out, 1.0 / (env.dt * every), args.width, args.height, distance=3 * robot_size)
+  rec = open_recorder(mjm, args.out, 1.0 / (env.dt * every), args.width, args.height, distance=3 * robot_size)
   ok = False
   try:
     obs = env.get_observations()

@@ -235,6 +235,8 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     video = mode == "hierarchy" and ctypes.util.find_library("OSMesa") is not None
     if video:
       ev += ["--video", str(tmp_path / "hier.mp4"), "--fps", "25"]
+    if mode == "heuristic":  # a USD stage of world 0's episode: no OpenGL needed
+      ev += ["--video", str(tmp_path / "heur.usdc"), "--fps", "25"]
     res = subprocess.run(ev, capture_output=True, text=True, env=env, timeout=900)
     assert res.returncode == 0, res.stderr[-2000:]
     data = json.loads(out.read_text())
@@ -243,6 +245,14 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
 
       assert len(imageio.mimread(tmp_path / "hier.mp4")) == 9 and data["video"].endswith("hier.mp4")
       assert not list(tmp_path.glob("*.tmp*"))
+    if mode == "heuristic":  # 9 frames again, the moving geoms posed at each, the terrain once
+      from pxr import Usd
+
+      st = Usd.Stage.Open(str(tmp_path / "heur.usdc"))
+      assert data["video_frames"] == 9 and st.GetEndTimeCode() == 8 and not list(tmp_path.glob(".*tmp*"))
+      samples = [len(p.GetAttribute("xformOp:translate").GetTimeSamples()) for p in st.Traverse()
+                 if p.GetName() == "instance_0"]
+      assert set(samples) == {1, 9} and samples.count(9) == 17  # the torso, and four legs of hip, shin, steer, tire
     assert data["mode"] == mode and set(data["seeds"]) == {"0", "1"}
     assert len(data["seeds"]["0"]["S"]) == 2 and isinstance(data["median_S"], float)
     assert data["worlds"] == 2 * 2 and data["device"].startswith("cpu") and 0 < data["wall_clock_s"] < 900

@@ -54,6 +54,7 @@ class UsdRecorder:
     if rgba[3] <= 0:
       return None
     t, size, src = int(m.geom_type[i]), m.geom_size[i], None
+    name = mj.mj_id2name(m, mj.mjtObj.mjOBJ_GEOM, i) or ""
     G = mj.mjtGeom
     if t == G.mjGEOM_PLANE:  # MuJoCo's half-sizes, 0 = infinite (newton draws 1 km)
       kind, scale = newton.GeoType.PLANE, (2 * size[0], 2 * size[1])
@@ -74,10 +75,8 @@ class UsdRecorder:
                         np.array(m.mesh_face[f0:f0 + nf], dtype=np.int32).ravel(), compute_inertia=False)
       kind, scale = newton.GeoType.MESH, (1.0, 1.0, 1.0)
     else:
-      name = mj.mj_id2name(m, mj.mjtObj.mjOBJ_GEOM, i) or str(i)
-      raise ValueError(f"geom {name!r}: type {G(t).name} is not recorded to USD (planes, spheres, capsules, "
+      raise ValueError(f"geom {name or str(i)!r}: type {G(t).name} is not recorded to USD (planes, spheres, capsules, "
                        "cylinders, ellipsoids, boxes and meshes are)")
-    name = mj.mj_id2name(m, mj.mjtObj.mjOBJ_GEOM, i) or ""
     label = "g%d%s" % (i, "_" + "".join(c if c.isalnum() else "_" for c in name) if name else "")
     return {"id": i, "name": f"/geoms/{label}", "kind": kind, "scale": tuple(float(x) for x in scale), "src": src,
             "rgb": tuple(float(x) for x in rgba[:3]), "alpha": float(rgba[3]), "static": m.geom_bodyid[i] == 0}

@@ -28,7 +28,9 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 _video = [a.split("=", 1)[1] if "=" in a else (sys.argv[i + 1:] or [""])[0]
           for i, a in enumerate(sys.argv) if a == "--video" or a.startswith("--video=")]
-if _video and not _video[-1].lower().endswith((".usd", ".usda", ".usdc")):  # a USD stage needs no OpenGL
+from l2r_warp.usd import is_usd  # noqa: E402  (os and numpy only: mujoco is not imported yet)
+
+if _video and not is_usd(_video[-1]):  # a USD stage needs no OpenGL
   # headless rendering; must be chosen before mujoco is imported
   os.environ.setdefault("MUJOCO_GL", "osmesa")
   if os.environ["MUJOCO_GL"] == "osmesa":

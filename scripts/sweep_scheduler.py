@@ -208,8 +208,11 @@ def load(path: str) -> dict | None:
     return json.load(f)
 
 
-def seed_medians(result: dict) -> dict:
-  return {k: v["median_S"] for k, v in result["seeds"].items()}
+def brief(result: dict) -> dict:
+  """What the summary keeps of one evaluate.py JSON: its median S, per-seed medians, mean S,
+  switches per episode and card."""
+  return {"median_S": result["median_S"], "per_seed": {k: v["median_S"] for k, v in result["seeds"].items()},
+          "mean_S": result.get("mean_S"), "mean_switches": result["mean_switches"], "device": result.get("device")}
 
 
 def main(argv=None) -> int:
@@ -264,9 +267,7 @@ def main(argv=None) -> int:
   for name, it, out in where:
     r = load(out)
     if r is not None:
-      summary["variants"][name].setdefault("select", {})[str(it)] = {"median_S": r["median_S"],
-                                                                     "per_seed": seed_medians(r),
-                                                                     "mean_S": r.get("mean_S"), "mean_switches": r["mean_switches"]}
+      summary["variants"][name].setdefault("select", {})[str(it)] = brief(r)
 
   # 3. each variant's chosen and last checkpoints, and the heuristic, on the report seeds
   jobs, where = [], []
@@ -292,13 +293,11 @@ def main(argv=None) -> int:
   print(f"[sweep] {len(jobs)} evaluations on the report seeds {args.report_seeds}", flush=True)
   run_all(jobs, parallel)
   h = load(heur)
-  summary["heuristic"] = None if h is None else {"median_S": h["median_S"], "per_seed": seed_medians(h),
-                                                 "mean_S": h.get("mean_S"), "mean_switches": h["mean_switches"], "device": h.get("device")}
+  summary["heuristic"] = None if h is None else brief(h)
   for name, label, out in where:
     r = load(out)
     if r is not None:
-      summary["variants"][name][f"report_{label}"] = {"median_S": r["median_S"], "per_seed": seed_medians(r),
-                                                       "mean_S": r.get("mean_S"), "mean_switches": r["mean_switches"], "device": r.get("device")}
+      summary["variants"][name][f"report_{label}"] = brief(r)
   for v in summary["variants"].values():
     if "report_chosen" in v and "report_last" not in v and "chosen" in v:
       v["report_last"] = v["report_chosen"]  # the last checkpoint was the chosen one

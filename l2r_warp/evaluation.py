@@ -163,6 +163,12 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   results["device"] = _card(e.sim.device)
   results["worlds"] = N
   results["wall_clock_s"] = round(time.monotonic() - t0, 1)  # env build, policy load and rollout
+  return summarize(results)
+
+
+def summarize(results: dict) -> dict:
+  """Fills an evaluation's summary from its per-seed episodes (results["seeds"]): the median of
+  the per-seed medians, their std across seeds, the mean S and the mean switches over every episode."""
   medians = [v["median_S"] for v in results["seeds"].values()]
   results["median_S"] = statistics.median(medians)
   results["std_S_across_seeds"] = statistics.pstdev(medians) if len(medians) > 1 else 0.0
@@ -171,6 +177,86 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   results["mean_S"] = statistics.mean(x for v in results["seeds"].values() for x in v["S"])
   results["mean_switches"] = statistics.mean(n for v in results["seeds"].values() for n in v["switches"])
   return results
+
+
+# what makes two evaluations the same policy measured the same way (seeds aside)
+POOL_KEYS = ("task", "mode", "policy", "subtask", "start_subtask", "controllers", "lookahead", "scheduler_checkpoint",
+             "L_map", "horizon_s", "device")
+
+
+def pool(evaluations: list[dict], names: list[str] | None = None) -> dict:
+  """One evaluation from several of the same policy on disjoint seeds (e.g. run in parallel on a
+  GPU machine): their seeds together and the summary recomputed over all of them. Refused, naming
+  the value: a different task, mode, policy, horizon, card (...: POOL_KEYS), a seed in two of them,
+  or a different number of episodes a seed."""
+  names = names or [f"evaluation {i}" for i in range(len(evaluations))]
+  if not evaluations:
+    raise EvaluationError("pool: no evaluations given")
+  first, out = evaluations[0], {k: v for k, v in evaluations[0].items() if k in POOL_KEYS}
+  out["seeds"], out["worlds"], out["wall_clock_s"], out["pooled_from"] = {}, 0, 0.0, list(names)
+  n_ep = len(next(iter(first["seeds"].values()))["S"])
+  for name, ev in zip(names, evaluations):
+    for k in POOL_KEYS:
+      if ev.get(k) != first.get(k):
+        raise EvaluationError(f"pool: {name} has {k} {ev.get(k)!r}, {names[0]} has {first.get(k)!r}: "
+                              "only evaluations of one policy, measured the same way, pool")
+    for seed, v in ev["seeds"].items():
+      if seed in out["seeds"]:
+        raise EvaluationError(f"pool: seed {seed} is in {name} and in an earlier one: pooled seeds must be disjoint")
+      if len(v["S"]) != n_ep:
+        raise EvaluationError(f"pool: {name} has {len(v['S'])} episodes at seed {seed}, {names[0]} has {n_ep}: "
+                              "every seed must have as many")
+      out["seeds"][seed] = v
+    out["worlds"] += ev["worlds"]
+    out["wall_clock_s"] += ev.get("wall_clock_s", 0.0)
+  return summarize(out)
+
+
+def episodes(results: dict) -> list[float]:
+  """S of every episode of an evaluation, seed by seed."""
+  return [x for v in results["seeds"].values() for x in v["S"]]
+
+
+def lead(a: dict, b: dict) -> dict | None:
+  """Evaluation a minus evaluation b over every episode: the median's and the mean's difference,
+  each with its 95% bootstrap interval (difference_interval), and the episodes on each side. None
+  where a side has fewer than 2 episodes (no interval)."""
+  ea, eb = episodes(a), episodes(b)
+  if min(len(ea), len(eb)) < 2:
+    return None
+  return {"median": difference_interval(ea, eb, "median"), "mean": difference_interval(ea, eb, "mean"),
+          "episodes": [len(ea), len(eb)]}
+
+
+def format_difference(r: dict) -> str:
+  """A difference_interval as text: '+0.0170 [+0.0036, +0.0308]'."""
+  return f"{r['diff']:+.4f} [{r['low']:+.4f}, {r['high']:+.4f}]"
+
+
+def difference_interval(a, b, statistic: str = "median", level: float = 0.95, resamples: int = 10000,
+                        seed: int = 0) -> dict:
+  """statistic(a) - statistic(b) for two sets of episodes' S, with a percentile bootstrap interval
+  at `level` (each set resampled on its own: two policies' episodes from the same start states were
+  found uncorrelated, 0.03 on 640 fly-walk-mount episodes, so pairing them gains nothing).
+  statistic: "median" or "mean". Returns {"diff", "low", "high", "level", "resamples"}."""
+  import numpy as np
+
+  stats = {"median": np.median, "mean": np.mean}
+  if statistic not in stats:
+    raise EvaluationError(f"statistic must be one of {tuple(stats)}, got {statistic!r}")
+  if not 0.0 < level < 1.0:
+    raise EvaluationError(f"level must be in (0, 1), got {level!r}")
+  a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+  if a.size < 2 or b.size < 2:
+    raise EvaluationError(f"difference_interval needs at least 2 episodes on each side, got {a.size} and {b.size}")
+  f, rng = stats[statistic], np.random.default_rng(seed)
+  d = np.empty(resamples)
+  for lo in range(0, resamples, 1000):  # in blocks: 1000 x episodes at a time
+    n = min(1000, resamples - lo)
+    d[lo:lo + n] = f(a[rng.integers(0, a.size, (n, a.size))], axis=1) - f(b[rng.integers(0, b.size, (n, b.size))], axis=1)
+  q = (1.0 - level) / 2.0
+  low, high = np.quantile(d, [q, 1.0 - q])
+  return {"diff": float(f(a) - f(b)), "low": float(low), "high": float(high), "level": level, "resamples": resamples}
 
 
 def _record_world0(senv, path: str, fps: int, finished: torch.Tensor):

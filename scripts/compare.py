@@ -14,6 +14,17 @@ with --markdown, written to a file. Without a scheduler
 checkpoint the hierarchy row is left out. --lookaheads 5 adds the heuristic looking 5 m ahead (a
 rule keyed to where the previous primitive stops, e.g. fly-walk-mount's walker at the tunnel's
 exit, 3.6 m short of the drone's sub-task, which the task's 2-m rule never reaches).
+
+The spread of S across episodes is often as large as the gap between two policies, so the JSON
+also has "hierarchy_minus" (for the best primitive and each heuristic row: the difference of the
+medians and of the means over every episode, each with a 95% bootstrap interval) and
+"hierarchy_beats_at_95" (that interval above 0), printed under the table.
+
+Saved evaluations (e.g. run in parallel on a GPU machine, on disjoint seeds) compare without
+rolling anything out; the files of one name are pooled over their seeds:
+
+  python scripts/compare.py --evaluations hierarchy=h_a.json,h_b.json heuristic=r_a.json,r_b.json \
+      --json compare.json [--policy RUN]     # --policy only adds the training table
 """
 
 from __future__ import annotations
@@ -61,6 +72,8 @@ def training_table(training: dict) -> str:
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
+  from l2r_warp.evaluation import format_difference
+
   lines = [f"| {task_id} | median S | std across seeds | mean S | switches / episode | evaluation (s) |",
            "|---|---:|---:|---:|---:|---:|"]
   for name, r in runs.items():
@@ -77,7 +90,91 @@ def table(task_id: str, runs: dict, summary: dict) -> str:
     if m is not None:
       lines.append(f"By the mean S over every episode: beats the best primitive {m['best_primitive']}, "
                    f"the heuristic {m['heuristic']}.")
+    for other, d in summary.get("hierarchy_minus", {}).items():
+      lines.append(f"Hierarchy minus {other}, {d['median']['level']:.0%} bootstrap intervals over {d['episodes'][0]} and "
+                   f"{d['episodes'][1]} episodes: median {format_difference(d['median'])}, mean {format_difference(d['mean'])}.")
+    s = summary.get("hierarchy_beats_at_95")
+    if s is not None:
+      lines.append(f"Beats at 95% (interval above 0), by the median / the mean: the best primitive "
+                   f"{s['best_primitive']['median']} / {s['best_primitive']['mean']}, the heuristic "
+                   f"{s['heuristic']['median']} / {s['heuristic']['mean']}.")
   return "\n".join(lines) + "\n"
+
+
+def verdicts(runs: dict) -> dict:
+  """The hierarchy against the best single primitive and the heuristic (every heuristic row): by
+  the median over seeds, at every seed, by the mean S, and by 95% bootstrap intervals of the
+  differences (median and mean over every episode). A side with no row gets None."""
+  from l2r_warp.evaluation import lead
+
+  prims = {k: v for k, v in runs.items() if k.startswith("primitive")}
+  rules = [k for k in runs if k.startswith("heuristic")]  # the task's lookahead and any --lookaheads
+  best = max(prims, key=lambda k: prims[k]["median_S"]) if prims else None
+  summary = {"best_primitive": best, "hierarchy_beats": None}
+  if "hierarchy" not in runs:
+    return summary
+  hr = runs["hierarchy"]
+  hs = hr["seeds"]
+  others = {"best_primitive": [best] if best else [], "heuristic": rules}
+  # the stricter reading: higher at every seed (same seed = same start states for both policies)
+  higher = lambda other: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)  # noqa: E731
+  # (an interval needs 2 episodes a side: with fewer, e.g. --episodes 1 on one seed, none is given)
+  minus = {o: lead(hr, runs[o]) for o in [*others["best_primitive"], *rules]}
+  minus = {o: d for o, d in minus.items() if d is not None}
+  side = lambda test: {k: (all(test(o) for o in v) if v else None) for k, v in others.items()}  # noqa: E731
+  summary["hierarchy_beats"] = side(lambda o: hr["median_S"] > runs[o]["median_S"])
+  summary["hierarchy_beats_every_seed"] = side(higher)
+  # the mean sees a minority of episodes that the median does not (a rule that never fires in some)
+  summary["hierarchy_beats_by_mean"] = side(lambda o: hr["mean_S"] > runs[o]["mean_S"])
+  # the spread of S across episodes is as large as the effect: does the 95% interval clear 0?
+  summary["hierarchy_minus"] = minus
+  summary["hierarchy_beats_at_95"] = {k: {stat: (all(minus[o][stat]["low"] > 0 for o in v) if v and all(o in minus for o in v)
+                                                else None) for stat in ("median", "mean")} for k, v in others.items()}
+  return summary
+
+
+def load_evaluations(p: argparse.ArgumentParser, specs: list[str]) -> dict:
+  """--evaluations NAME=FILE[,FILE...]: saved evaluate.py JSONs, several files of one name pooled
+  over their (disjoint) seeds. A name says what the row is: 'hierarchy', 'heuristic...' or
+  'primitive...', and must match the files' mode."""
+  import json
+
+  from l2r_warp.evaluation import EvaluationError, pool
+
+  runs = {}
+  for spec in specs:
+    name, sep, files = spec.partition("=")
+    if not sep or not name or not files:
+      p.error(f"--evaluations {spec!r}: expected NAME=FILE[,FILE...]")
+    mode = next((m for m in ("hierarchy", "heuristic", "primitive") if name == m or name.startswith(m + " ")), None)
+    if mode is None:
+      p.error(f"--evaluations {spec!r}: the name must be 'hierarchy', or start with 'heuristic' or 'primitive' "
+              "(e.g. 'heuristic (5 m)', 'primitive 0 (plane)')")
+    if name in runs:
+      p.error(f"--evaluations: the name {name!r} is given twice")
+    evs = []
+    for f in files.split(","):
+      try:
+        with open(f) as fh:
+          evs.append(json.load(fh))
+      except (OSError, ValueError) as err:
+        p.error(f"--evaluations {name}: cannot read {f!r}: {err}")
+      if evs[-1].get("mode") != mode:
+        p.error(f"--evaluations {name}: {f!r} is a {evs[-1].get('mode')!r} evaluation, the name says {mode!r}")
+    try:
+      runs[name] = pool(evs, files.split(","))
+    except EvaluationError as err:
+      p.error(f"--evaluations {name}: {err}")
+  first = next(iter(runs))
+  for name, r in runs.items():
+    for k in ("task", "horizon_s"):
+      if r.get(k) != runs[first].get(k):
+        p.error(f"--evaluations: {name} has {k} {r.get(k)!r}, {first} has {runs[first].get(k)!r}")
+    if sorted(r["seeds"]) != sorted(runs[first]["seeds"]):
+      seeds = lambda run: sorted(int(k) for k in run["seeds"])  # noqa: E731
+      p.error(f"--evaluations: {name} has seeds {seeds(r)}, {first} has {seeds(runs[first])}: "
+              "rows are compared seed by seed")
+  return runs
 
 
 def main(argv=None) -> int:
@@ -88,48 +185,48 @@ def main(argv=None) -> int:
   from l2r_warp.runner import latest_checkpoint
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  add_rollout_args(p)
+  add_rollout_args(p, policy_required=False)
   p.add_argument("--json", required=True)
   p.add_argument("--markdown", default=None)
   p.add_argument("--lookaheads", type=float, nargs="+", default=[],
                  help="also the heuristic at these lookaheads (m), as rows 'heuristic (L m)'; the hierarchy then "
                       "beats the heuristic only if it beats every heuristic row")
+  p.add_argument("--evaluations", nargs="+", default=None, metavar="NAME=FILE[,FILE...]",
+                 help="compare saved evaluate.py JSONs instead of rolling out (files of one name pooled over their "
+                      "seeds); --policy then only adds its training table")
   args = p.parse_args(argv)
+  if args.evaluations is not None:
+    for flag in ("episodes", "seeds", "device", "interval", "seconds", "lookaheads"):
+      if getattr(args, flag) != p.get_default(flag):
+        p.error(f"--{flag} has no effect with --evaluations (saved evaluations are compared as they are)")
+    runs = load_evaluations(p, args.evaluations)
+    task_id = next(iter(runs.values()))["task"]
+    args.task = args.task or task_id  # a task file (--task PATH.py) is named by its id in the JSONs
+  if args.policy is None and args.evaluations is None:
+    p.error("--policy is required (or --evaluations)")
   task = resolve_task(p, args)
-  if not os.path.isdir(args.policy):
+  if args.evaluations is not None and task.id != task_id:
+    p.error(f"--task {args.task!r} is {task.id!r}, but the evaluations are of {task_id!r}")
+  if args.policy is not None and not os.path.isdir(args.policy):
     p.error(f"--policy {args.policy!r} is not a directory")
-  subtasks = [i for i in range(len(task.subtasks)) if latest_checkpoint(os.path.join(args.policy, f"subtask_{i}"))]
-  if not subtasks:
-    p.error(f"--policy {args.policy!r} holds no subtask_<i>/model_*.pt primitives")
-  kw = dict(episodes=args.episodes, seeds=args.seeds, device=args.device, interval=args.interval, seconds=args.seconds)
-  runs = {}
-  try:
-    if latest_checkpoint(os.path.join(args.policy, "scheduler")):
-      runs["hierarchy"] = evaluate(task, args.policy, "hierarchy", **kw)
-    runs["heuristic"] = evaluate(task, args.policy, "heuristic", **kw)
-    for la in args.lookaheads:
-      runs[f"heuristic ({la:g} m)"] = evaluate(task, args.policy, "heuristic", lookahead=la, **kw)
-    for i in subtasks:
-      runs[f"primitive {i} ({task.subtasks[i].name})"] = evaluate(task, args.policy, "primitive", subtask=i, **kw)
-  except EvaluationError as err:
-    p.error(str(err))
-  prims = {k: v for k, v in runs.items() if k.startswith("primitive")}
-  best = max(prims, key=lambda k: prims[k]["median_S"])
-  summary = {"best_primitive": best, "hierarchy_beats": None}
-  if "hierarchy" in runs:
-    h = runs["hierarchy"]["median_S"]
-    rules = [k for k in runs if k.startswith("heuristic")]  # the task's lookahead and any --lookaheads
-    summary["hierarchy_beats"] = {"best_primitive": h > prims[best]["median_S"],
-                                  "heuristic": all(h > runs[k]["median_S"] for k in rules)}
-    # the stricter reading: higher at every seed (same seed = same start states for both policies)
-    hs = runs["hierarchy"]["seeds"]
-    higher = lambda other: all(hs[k]["median_S"] > runs[other]["seeds"][k]["median_S"] for k in hs)  # noqa: E731
-    summary["hierarchy_beats_every_seed"] = {"best_primitive": higher(best), "heuristic": all(higher(k) for k in rules)}
-    # the mean sees a minority of episodes that the median does not (a rule that never fires in some)
-    hm = runs["hierarchy"]["mean_S"]
-    summary["hierarchy_beats_by_mean"] = {"best_primitive": hm > prims[best]["mean_S"],
-                                          "heuristic": all(hm > runs[k]["mean_S"] for k in rules)}
-  training = training_info(args.policy, subtasks)
+  subtasks = [i for i in range(len(task.subtasks)) if args.policy and latest_checkpoint(os.path.join(args.policy, f"subtask_{i}"))]
+  if args.evaluations is None:
+    if not subtasks:
+      p.error(f"--policy {args.policy!r} holds no subtask_<i>/model_*.pt primitives")
+    kw = dict(episodes=args.episodes, seeds=args.seeds, device=args.device, interval=args.interval, seconds=args.seconds)
+    runs = {}
+    try:
+      if latest_checkpoint(os.path.join(args.policy, "scheduler")):
+        runs["hierarchy"] = evaluate(task, args.policy, "hierarchy", **kw)
+      runs["heuristic"] = evaluate(task, args.policy, "heuristic", **kw)
+      for la in args.lookaheads:
+        runs[f"heuristic ({la:g} m)"] = evaluate(task, args.policy, "heuristic", lookahead=la, **kw)
+      for i in subtasks:
+        runs[f"primitive {i} ({task.subtasks[i].name})"] = evaluate(task, args.policy, "primitive", subtask=i, **kw)
+    except EvaluationError as err:
+      p.error(str(err))
+  summary = verdicts(runs)
+  training = training_info(args.policy, subtasks) if args.policy else {}
   write_json({"task": task.id, "policy": args.policy, "runs": runs, **summary, "training": training}, args.json)
   md = table(task.id, runs, summary) + training_table(training)
   if args.markdown:

@@ -37,11 +37,11 @@ if _video and not is_usd(_video[-1]):  # a USD stage needs no OpenGL
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
-def add_rollout_args(p: argparse.ArgumentParser) -> None:
+def add_rollout_args(p: argparse.ArgumentParser, policy_required: bool = True) -> None:
   from l2r_warp.cli import positive
 
   p.add_argument("--task", default=None)
-  p.add_argument("--policy", required=True, help="pipeline run directory")
+  p.add_argument("--policy", required=policy_required, help="pipeline run directory")
   p.add_argument("--episodes", type=positive, default=64)
   p.add_argument("--seeds", type=int, nargs="+", default=[0])
   p.add_argument("--device", default=None)

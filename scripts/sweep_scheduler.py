@@ -15,7 +15,10 @@ Why: a scheduler's PPO can leave its warm start for the worse and collapse onto 
 the last checkpoint is not the one to keep, and choosing the best one on the seeds it is then
 reported on would flatter it. Here every checkpoint of every variant (model_<it>.pt, one per
 --save-interval) is evaluated as a hierarchy on --select-seeds; each variant's best by the
-median there is then evaluated on --report-seeds, as is its last checkpoint and the heuristic.
+median there is then evaluated on --report-seeds, as is its last checkpoint and the heuristic;
+the chosen one's lead over the heuristic is given with 95% bootstrap intervals (median and mean
+over every episode). Session 33 found 3 seeds x 64 episodes too few to tell such policies apart:
+report on more seeds, or evaluate the winner again on fresh ones (compare.py --evaluations).
 
 Each variant NAME="FLAGS" is a train/scheduler.py run with the sweep's flags (--num-envs,
 --max-seconds, --max-iterations, --save-interval, --num-steps-per-env, --seed, --device,
@@ -220,7 +223,7 @@ def main(argv=None) -> int:
   args = p.parse_args(argv)
   variants = check_args(p, args)
   from l2r_warp.cli import checkpoint_iterations
-  from l2r_warp.evaluation import write_json
+  from l2r_warp.evaluation import lead, write_json
   from l2r_warp.runner import compact_checkpoint
 
   t0 = time.monotonic()
@@ -298,6 +301,8 @@ def main(argv=None) -> int:
     r = load(out)
     if r is not None:
       summary["variants"][name][f"report_{label}"] = brief(r)
+      if label == "chosen" and h is not None:  # the chosen one's lead over the rule, with 95% intervals
+        summary["variants"][name]["chosen_minus_heuristic"] = lead(r, h)
   for v in summary["variants"].values():
     if "report_chosen" in v and "report_last" not in v and "chosen" in v:
       v["report_last"] = v["report_chosen"]  # the last checkpoint was the chosen one
@@ -333,6 +338,8 @@ def main(argv=None) -> int:
 
 
 def markdown(s: dict) -> str:
+  from l2r_warp.evaluation import format_difference
+
   def fmt(r):
     if r is None:
       return "-"
@@ -349,6 +356,11 @@ def markdown(s: dict) -> str:
     lines.append(f"| {name} | `{shlex.join(v['flags'])}` | {sel or '-'} | {v.get('chosen', '-')} | "
                  f"{fmt(v.get('report_chosen'))} | {fmt(v.get('report_last'))} | {beats} |")
   lines += ["", f"Heuristic, report seeds: {fmt(s.get('heuristic'))}."]
+  for name, v in s["variants"].items():
+    d = v.get("chosen_minus_heuristic")
+    if d:
+      lines.append(f"{name}, chosen minus heuristic, 95% bootstrap intervals over {d['episodes'][0]} and "
+                   f"{d['episodes'][1]} episodes: median {format_difference(d['median'])}, mean {format_difference(d['mean'])}.")
   if s.get("best"):
     lines.append(f"Best by the selection seeds: {s['best']['variant']} at iteration {s['best']['iteration']} "
                  f"(compact in best/scheduler/).")

@@ -327,6 +327,10 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     assert abs(r["mean_S"] - sum(every) / len(every)) < 1e-9
     assert all(abs(v["mean_S"] - sum(v["S"]) / len(v["S"])) < 1e-9 for v in r["seeds"].values())
   assert c["hierarchy_beats_by_mean"]["heuristic"] == (c["runs"]["hierarchy"]["mean_S"] > c["runs"]["heuristic"]["mean_S"])
+  # and by 95% bootstrap intervals of the differences (2 episodes a side here: wide, but given)
+  assert set(c["hierarchy_minus"]) == {c["best_primitive"], "heuristic"}
+  for d in c["hierarchy_minus"].values():
+    assert d["episodes"] == [2, 2] and all(d[st]["low"] <= d[st]["diff"] <= d[st]["high"] for st in ("median", "mean"))
   md = (rd / "compare.md").read_text()
   assert all(f"| {n} |" in md for n in names) and "Best single primitive" in md and "| evaluation (s) |" in md
   assert "| mean S |" in md and "By the mean S over every episode" in md
@@ -918,6 +922,7 @@ def test_sweep_scheduler_end_to_end(tmp_path):
   assert list(v["select"]["0"]["per_seed"]) == ["7"]  # chosen on the selection seed ...
   assert list(v["report_chosen"]["per_seed"]) == ["0"] and list(s["heuristic"]["per_seed"]) == ["0"]  # ... reported on the other
   assert v["report_last"] == v["report_chosen"]  # one checkpoint: the last is the chosen one
+  assert v["chosen_minus_heuristic"] is None  # one episode a side: no interval (lead(), tests/test_compare.py)
   rep = json.loads((out / "a" / "report_model_0.json").read_text())
   assert v["report_chosen"]["mean_S"] == rep["mean_S"] and v["report_chosen"]["median_S"] == rep["median_S"]
   assert len(v["scalars"]["learning_rate"]) == 1 and len(v["scalars"]["entropy"]) == 1

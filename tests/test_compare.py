@@ -130,8 +130,12 @@ def test_compare_saved_evaluations(tmp_path, capsys):
                     ([f"hierarchy={pair('h')}", f"heuristic={files['r', 'a']}"], "heuristic has seeds [0, 1], hierarchy has [0, 1, 2, 3]"),
                     ([f"hierarchy={pair('h')}", "--seeds", "5"], "--seeds has no effect with --evaluations"),
                     ([f"hierarchy={pair('h')}", "--task", "car-leg-stairs"], "but the evaluations are of 'fly-walk-mount'"),
-                    ([f"hierarchy={tmp_path / 'none.json'}"], "cannot read")):
+                    ([f"hierarchy={tmp_path / 'none.json'}"], "cannot read"),
+                    ([f"hierarchy={pair('h')}", f"heuristic={pair('r')}", f"heuristic={pair('r')}"], "the name 'heuristic' is given twice")):
     capsys.readouterr()
     with pytest.raises(SystemExit):
       compare_main(["--evaluations", *argv, "--json", str(out)])
     assert msg in capsys.readouterr().err, msg
+  with pytest.raises(SystemExit):  # neither a run to roll out nor saved evaluations
+    compare_main(["--json", str(out)])
+  assert "--policy is required (or --evaluations)" in capsys.readouterr().err

@@ -192,6 +192,8 @@ def pool(evaluations: list[dict], names: list[str] | None = None) -> dict:
   names = names or [f"evaluation {i}" for i in range(len(evaluations))]
   if not evaluations:
     raise EvaluationError("pool: no evaluations given")
+  if len(names) != len(evaluations):
+    raise EvaluationError(f"pool: {len(names)} names for {len(evaluations)} evaluations")
   first, out = evaluations[0], {k: v for k, v in evaluations[0].items() if k in POOL_KEYS}
   out["seeds"], out["worlds"], out["wall_clock_s"], out["pooled_from"] = {}, 0, 0.0, list(names)
   n_ep = len(next(iter(first["seeds"].values()))["S"])

@@ -76,6 +76,10 @@ def test_pool_joins_seeds_and_recomputes_the_summary():
     pool([a, fake_eval("heuristic", {2: [0.1, 0.2, 0.3]}, device="NVIDIA H200")], ["a.json", "b.json"])
   with pytest.raises(EvaluationError, match="b.json has mode 'hierarchy'"):
     pool([a, fake_eval("hierarchy", {2: [0.1, 0.2, 0.3]})], ["a.json", "b.json"])
+  with pytest.raises(EvaluationError, match="1 names for 2 evaluations"):
+    pool([a, b], ["a.json"])
+  with pytest.raises(EvaluationError, match="no evaluations given"):
+    pool([])
   with pytest.raises(EvaluationError, match="b.json has 2 episodes at seed 2, a.json has 3"):
     pool([a, fake_eval("heuristic", {2: [0.1, 0.2]})], ["a.json", "b.json"])
 

@@ -174,7 +174,7 @@ def summarize(results: dict) -> dict:
   results["std_S_across_seeds"] = statistics.pstdev(medians) if len(medians) > 1 else 0.0
   # the mean over every episode (each seed has as many): unlike the median, it sees a minority of
   # episodes that end far from the rest, e.g. a quarter in which a rule never switches
-  results["mean_S"] = statistics.mean(x for v in results["seeds"].values() for x in v["S"])
+  results["mean_S"] = statistics.mean(episodes(results))
   results["mean_switches"] = statistics.mean(n for v in results["seeds"].values() for n in v["switches"])
   return results
 
@@ -233,6 +233,12 @@ def lead(a: dict, b: dict) -> dict | None:
 def format_difference(r: dict) -> str:
   """A difference_interval as text: '+0.0170 [+0.0036, +0.0308]'."""
   return f"{r['diff']:+.4f} [{r['low']:+.4f}, {r['high']:+.4f}]"
+
+
+def format_lead(d: dict) -> str:
+  """A lead() as text: 'L% bootstrap intervals over N and M episodes: median ..., mean ...'."""
+  return (f"{d['median']['level']:.0%} bootstrap intervals over {d['episodes'][0]} and {d['episodes'][1]} episodes: "
+          f"median {format_difference(d['median'])}, mean {format_difference(d['mean'])}")
 
 
 def difference_interval(a, b, statistic: str = "median", level: float = 0.95, resamples: int = 10000,

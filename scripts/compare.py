@@ -72,7 +72,7 @@ def training_table(training: dict) -> str:
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
-  from l2r_warp.evaluation import format_difference
+  from l2r_warp.evaluation import format_lead
 
   lines = [f"| {task_id} | median S | std across seeds | mean S | switches / episode | evaluation (s) |",
            "|---|---:|---:|---:|---:|---:|"]
@@ -91,8 +91,7 @@ def table(task_id: str, runs: dict, summary: dict) -> str:
       lines.append(f"By the mean S over every episode: beats the best primitive {m['best_primitive']}, "
                    f"the heuristic {m['heuristic']}.")
     for other, d in summary.get("hierarchy_minus", {}).items():
-      lines.append(f"Hierarchy minus {other}, {d['median']['level']:.0%} bootstrap intervals over {d['episodes'][0]} and "
-                   f"{d['episodes'][1]} episodes: median {format_difference(d['median'])}, mean {format_difference(d['mean'])}.")
+      lines.append(f"Hierarchy minus {other}, {format_lead(d)}.")
     s = summary.get("hierarchy_beats_at_95")
     if s is not None:
       lines.append(f"Beats at 95% (interval above 0), by the median / the mean: the best primitive "
@@ -128,8 +127,13 @@ def verdicts(runs: dict) -> dict:
   summary["hierarchy_beats_by_mean"] = side(lambda o: hr["mean_S"] > runs[o]["mean_S"])
   # the spread of S across episodes is as large as the effect: does the 95% interval clear 0?
   summary["hierarchy_minus"] = minus
-  summary["hierarchy_beats_at_95"] = {k: {stat: (all(minus[o][stat]["low"] > 0 for o in v) if v and all(o in minus for o in v)
-                                                else None) for stat in ("median", "mean")} for k, v in others.items()}
+
+  def above_0(names, stat):  # None where a side has no row, or a row has no interval
+    if not names or any(o not in minus for o in names):
+      return None
+    return all(minus[o][stat]["low"] > 0 for o in names)
+
+  summary["hierarchy_beats_at_95"] = {k: {stat: above_0(v, stat) for stat in ("median", "mean")} for k, v in others.items()}
   return summary
 
 
@@ -152,8 +156,8 @@ def load_evaluations(p: argparse.ArgumentParser, specs: list[str]) -> dict:
               "(e.g. 'heuristic (5 m)', 'primitive 0 (plane)')")
     if name in runs:
       p.error(f"--evaluations: the name {name!r} is given twice")
-    evs = []
-    for f in files.split(","):
+    evs, paths = [], files.split(",")
+    for f in paths:
       try:
         with open(f) as fh:
           evs.append(json.load(fh))
@@ -162,7 +166,7 @@ def load_evaluations(p: argparse.ArgumentParser, specs: list[str]) -> dict:
       if evs[-1].get("mode") != mode:
         p.error(f"--evaluations {name}: {f!r} is a {evs[-1].get('mode')!r} evaluation, the name says {mode!r}")
     try:
-      runs[name] = pool(evs, files.split(","))
+      runs[name] = pool(evs, paths)
     except EvaluationError as err:
       p.error(f"--evaluations {name}: {err}")
   first = next(iter(runs))

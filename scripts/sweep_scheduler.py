@@ -338,7 +338,7 @@ def main(argv=None) -> int:
 
 
 def markdown(s: dict) -> str:
-  from l2r_warp.evaluation import format_difference
+  from l2r_warp.evaluation import format_lead
 
   def fmt(r):
     if r is None:
@@ -359,8 +359,7 @@ def markdown(s: dict) -> str:
   for name, v in s["variants"].items():
     d = v.get("chosen_minus_heuristic")
     if d:
-      lines.append(f"{name}, chosen minus heuristic, 95% bootstrap intervals over {d['episodes'][0]} and "
-                   f"{d['episodes'][1]} episodes: median {format_difference(d['median'])}, mean {format_difference(d['mean'])}.")
+      lines.append(f"{name}, chosen minus heuristic, {format_lead(d)}.")
   if s.get("best"):
     lines.append(f"Best by the selection seeds: {s['best']['variant']} at iteration {s['best']['iteration']} "
                  f"(compact in best/scheduler/).")

@@ -121,16 +121,20 @@ class Stairs:
 
 @dataclasses.dataclass(frozen=True)
 class NarrowLane:
-  """Flat ground between two walls: free width `width` (|y| < width / 2)."""
+  """Flat ground between two walls: free width `width` (|y| < width / 2). The walls reach out to
+  the map's edges (as TASKS' 199-m-wide ones do), so the lane is the only way on: with 1-m walls a
+  trained car drove around them (RESULTS.md, session 34)."""
 
   length: float
   width: float
   wall_height: float = 2.0
 
   def build(self, b, x, z):
+    if not 0 < self.width < b.width:
+      raise ValueError(f"NarrowLane.width must be in (0, the map's width {b.width}), got {self.width}")
     b.floor(x, x + self.length, z)
-    b.box("wall", x, x + self.length, z, z + self.wall_height, y0=self.width / 2, y1=self.width / 2 + 1.0)
-    b.box("wall", x, x + self.length, z, z + self.wall_height, y0=-self.width / 2 - 1.0, y1=-self.width / 2)
+    b.box("wall", x, x + self.length, z, z + self.wall_height, y0=self.width / 2, y1=b.width / 2)
+    b.box("wall", x, x + self.length, z, z + self.wall_height, y0=-b.width / 2, y1=-self.width / 2)
     return x + self.length, z
 
 

@@ -127,6 +127,9 @@ NARROW = TaskSpec(
   # at 0, and raw angles that far out of training stalled the stairs clones after the switch
   obs=ObsParams(joint_angles="omit"),
   train=TrainParams(learning_rate=4e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
-  termination=TerminationParams(min_height=-1.0, max_height=10.0),
+  # touching the lane's walls does not end an episode (TASKS Sec. 4: the source's collision check
+  # is off); leaving the map's 40-m width does: its floor plane runs on without end, and a car
+  # that reward pays for x alone drove around the lane's walls (RESULTS.md, session 34)
+  termination=TerminationParams(min_height=-1.0, max_height=10.0, contact=False, max_lateral=20.0),
   start_yaw=deg(18),
 )

@@ -217,6 +217,59 @@ def test_flying_configuration_climbs(task_id, spin_module, suffix, level):
   assert env2.sim.qpos[0, 2].item() < z0 + 0.2
 
 
+def test_the_narrow_lane_is_the_only_way_past_its_walls():
+  """car-leg-narrow: rays 1 m before the lane's mouth, 0.3 m up, along +x. Inside the lane's
+  1.2 m (|y| < 0.6) they pass; anywhere else across the map's 40-m width they meet a wall face
+  at exactly 1.0 m (the walls reach the map's edges: with 1-m walls a trained car drove around
+  them), and above the walls' 2 m they pass. From the lane's middle, rays along +-y meet the
+  walls at 0.6 m. Beyond the map's width (where the plane floor goes on) the episode ends."""
+  import mujoco
+  import numpy as np
+
+  from l2r_warp.env import build_spec
+
+  task = get_task("car-leg-narrow")
+  m = build_spec(task)[0].compile()
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)  # the geoms' world poses, which mj_ray reads
+  x_lane = task.map.segment_starts()[1][0]
+  half = task.map.width / 2
+
+  def ray(pnt, vec):
+    gid = np.array([-1], dtype=np.int32)
+    dist = mujoco.mj_ray(m, d, np.array(pnt, float), np.array(vec, float), None, 1, -1, gid)
+    return dist, (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(gid[0])) or "") if gid[0] >= 0 else None
+
+  for y in (0.0, 0.5, -0.5):
+    assert ray((x_lane - 1.0, y, 0.3), (1, 0, 0))[0] == -1, y
+  for y in (0.65, 1.0, 3.0, 10.0, half - 0.1, -0.65, -3.0, -(half - 0.1)):
+    dist, name = ray((x_lane - 1.0, y, 0.3), (1, 0, 0))
+    assert abs(dist - 1.0) < 1e-6 and name.startswith("wall"), (y, dist, name)
+  assert ray((x_lane - 1.0, 3.0, 2.1), (1, 0, 0))[0] == -1
+  for side in (1, -1):
+    dist, name = ray((x_lane + 50.0, 0.0, 0.3), (0, side, 0))
+    assert abs(dist - 0.6) < 1e-6 and name.startswith("wall"), (side, dist, name)
+  # the floor plane has no edge: leaving the map's width ends the episode, touching a wall does not
+  assert task.termination.max_lateral == half and not task.termination.contact
+
+
+def test_leaving_the_narrow_map_ends_the_episode_and_touching_a_wall_does_not():
+  """car-leg-narrow, three worlds of the car at rest for one control step: at y 19.5 (inside the
+  map's 20-m half-width) and against the lane's wall face (y 3, the front tyres' leading edge
+  0.05 m into it, at the base's x + 0.7) they go on; at y 20.5 the episode ends, and not as a
+  time-out."""
+  env = make_env("car-leg-narrow", 3, device="cpu", subtask=0)
+  env.set_expert_configuration(0)
+  env.reset()
+  x_lane = env.task.map.segment_starts()[1][0]
+  q = env.sim.qpos.clone()
+  q[:, 0] = torch.tensor([0.0, 0.0, x_lane + 0.05 - 0.7])
+  q[:, 1] = torch.tensor([19.5, 20.5, 3.0])
+  env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel))
+  _, _, dones, extras = env.step(torch.zeros(3, env.num_actions))
+  assert dones.tolist() == [0, 1, 0] and not extras["time_outs"].any(), dones
+
+
 def test_car_configuration_drives_forward():
   """Car-leg's car: limbs locked straight, wheels driven: > 5 m forward in 2 s on the plane."""
   env, a = _expert("car-leg-stairs", 0, lambda n: 0.3 if n.endswith("_wheel") else 0.0)

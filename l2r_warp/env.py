@@ -139,6 +139,7 @@ class ReconfigEnv(VecEnv):
     self._joint_spread = torch.tensor(spread, device=dev).view(len(task.subtasks), -1)
     self._joint_spread_on = bool((self._joint_spread > 0).any())
     self._lock_qadr = torch.as_tensor(sim.lock_qadr, device=dev, dtype=torch.long)
+    self._lock_dadr = torch.as_tensor(sim.lock_dadr, device=dev, dtype=torch.long)
     o = task.obs
     self._obs_offsets = torch.arange(o.count, device=dev, dtype=torch.float32) * o.spacing - o.behind
     self._hinge_q = torch.arange(7, sim.mjm.nq, device=dev)
@@ -176,6 +177,10 @@ class ReconfigEnv(VecEnv):
     self._target_yaw = torch.zeros(N, device=dev)
     self.nonfinite_resets = torch.zeros((), dtype=torch.long, device=dev)
     self.last_episode_S = torch.zeros(N, device=dev)  # S of each world's last finished episode
+    # how far the robot's lowest point is above the ground in the model's own start pose (every
+    # joint at qpos0, the base start_height up): where _place puts it in any configuration
+    q0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32).expand(N, -1).contiguous()
+    self._start_clearance = sim.lowest_points(q0)[0] - (float(sim.mjm.qpos0[2]) - task.robot.start_height)
     self.reset()
 
   # ------------------------------------------------------------------ terrain lookups
@@ -332,17 +337,55 @@ class ReconfigEnv(VecEnv):
     """Reset the masked worlds; no host synchronisation (used inside step(), without the MJWarp
     forward: observations read qpos/qvel only, and the next step recomputes the rest)."""
     sub, qpos, qvel = self._start_states(self.num_envs) if states is None else states
-    self.sim.reset(qpos=qpos, qvel=qvel, validate=False, mask=mask, forward=forward)
+    self.sim.reset(qpos=qpos, qvel=qvel, validate=False, mask=mask, forward=False)
     m = mask
     self.subtask_buf.copy_(torch.where(m, sub, self.subtask_buf))
     self.start_x.copy_(torch.where(m, qpos[:, 0], self.start_x))
     self._last_x.copy_(torch.where(m, qpos[:, 0], self._last_x))
-    self._last_z.copy_(torch.where(m, qpos[:, 2], self._last_z))
     self._target_yaw.masked_fill_(m, 0.0)
     self.episode_length_buf.masked_fill_(m, 0)
+    self._place(m)
+    if forward:
+      self.sim.forward()
+
+  def _place(self, mask: torch.Tensor):
+    """The worlds in `mask` start their episode in the configuration they are locked in: each
+    locked joint at its lock angle and at rest, and the base moved up (or down) until the robot's
+    lowest point is as high above the ground under it as in the model's own start pose (every
+    joint at qpos0, the base start_height up). Started at qpos0 instead, the locks would pull the
+    joints to their angles in the first step (a folded car's legs swing through the floor and
+    throw it 6 m up: RESULTS.md, session 34). Nothing moves for a configuration at qpos0 (the
+    car). A task with start_pose "model" keeps the model's pose. No host copy."""
+    sim = self.sim
+    q, v = sim.qpos, sim.qvel
+    if self.task.start_pose == "model":  # the old start, for checkpoints that learned from it
+      self._last_z.copy_(torch.where(mask, q[:, 2], self._last_z))
+      return
+    if sim.num_locks:
+      locked = (sim.lock_mask > 0.5) & mask[:, None]
+      q[:, self._lock_qadr] = torch.where(locked, sim.lock_angle, q[:, self._lock_qadr])
+      v[:, self._lock_dadr] = torch.where(locked, torch.zeros_like(sim.lock_angle), v[:, self._lock_dadr])
+    lift = self.ground(q[:, 0]) + self._start_clearance - sim.lowest_points(q)
+    # below 0.1 mm it is float32 kinematics' rounding: such starts stay bitwise as they were
+    q[:, 2] += torch.where(mask & (lift.abs() > 1e-4), lift, torch.zeros_like(lift))
+    self._last_z.copy_(torch.where(mask, q[:, 2], self._last_z))
+
+  def _started(self, env_ids=None, env_mask=None) -> torch.Tensor:
+    """Worlds among `env_ids` / `env_mask` (default all) that have not stepped since their reset."""
+    fresh = self.episode_length_buf == 0
+    if env_mask is not None:
+      return fresh & env_mask.to(device=fresh.device).reshape(-1).bool()
+    if env_ids is None:
+      return fresh
+    sel = torch.zeros_like(fresh)
+    sel[torch.as_tensor(env_ids, device=fresh.device, dtype=torch.long)] = True
+    return fresh & sel
 
   def set_configuration(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
+    """Simulator.set_configuration; a world that has not stepped since its reset also starts in
+    it (_place), so a configuration chosen at an episode's start does not jerk the joints."""
     self.sim.set_configuration(mask, angles, env_ids, validate=validate, env_mask=env_mask)
+    self._place(self._started(env_ids, env_mask))
 
   def start_transition(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
     self.sim.start_transition(mask, angles, env_ids, validate=validate, env_mask=env_mask)
@@ -360,7 +403,7 @@ class ReconfigEnv(VecEnv):
     k = subtask if subtask is not None else (self.subtask or 0)
     mask, angles = self.configuration_tensors(self.task.subtasks[k].expert)
     n = self.num_envs if env_ids is None else len(env_ids)
-    self.sim.set_configuration(mask.expand(n, -1), angles.expand(n, -1), env_ids)
+    self.set_configuration(mask.expand(n, -1), angles.expand(n, -1), env_ids)
     self.set_servo(k, env_ids)
 
   def _servo_tables(self, task: TaskSpec) -> torch.Tensor:

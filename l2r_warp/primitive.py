@@ -327,6 +327,10 @@ class MultiTailPPO(PPO):
     angles = self.design.squash(self.pending["u"])
     mask = self.pending["mask"]
     self.env.set_configuration(mask > 0.5, angles, validate=False, env_mask=where)
+    # a world that just restarted now stands in its design (ReconfigEnv._place): observe that
+    now = self.env.get_observations()
+    for key in ("task", "state"):
+      obs[key].copy_(torch.where(where[:, None], now[key], obs[key]))
     J = self.design.num_locks
     design = obs["design"]
     design[:, :J] = torch.where(where[:, None], mask, design[:, :J])

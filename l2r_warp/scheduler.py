@@ -328,7 +328,6 @@ class SchedulerEnv(VecEnv):
     done_any = torch.zeros(self.num_envs, dtype=torch.bool, device=total.device)
     time_out = torch.zeros_like(done_any)
     extras = {}
-    J = e.sim.num_locks
     for _ in range(self.interval):
       act = self._controls(self._obs)
       self._obs, rew, dones, extras = e.step(act)
@@ -338,7 +337,8 @@ class SchedulerEnv(VecEnv):
       self.current = torch.where(d, torch.full_like(self.current, self.initial), self.current)
       e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=d)
       e.set_servo(self.subtasks[self.current], env_mask=d)
-      self._obs["design"] = e.sim.design_obs() if J else self._obs["design"]
+      # the restarted worlds now stand in the initial configuration (ReconfigEnv._place)
+      self._obs = e.get_observations()
       if self.observer is not None:
         self.observer(dones)
       alive = ~done_any

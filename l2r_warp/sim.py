@@ -600,6 +600,54 @@ class Simulator:
       self._check_ids(ids)
       self.servo[ids] = servo.expand(ids.numel(), -1, -1) if servo.dim() == 2 else servo
 
+  def lowest_points(self, qpos: torch.Tensor) -> torch.Tensor:
+    """World z of the lowest point of the robot's colliding geoms (those on a body other than the
+    world) in the pose `qpos` [N, nq], per world [N]; the simulation's own state is untouched
+    (MJWarp's kinematics runs on a second, contact-free Data). Exact for spheres, capsules,
+    cylinders, ellipsoids and boxes; meshes and the rest by their bounding box. No host copy."""
+    return self.geom_lowest_points(qpos).min(dim=1).values
+
+  def geom_lowest_points(self, qpos: torch.Tensor) -> torch.Tensor:
+    """lowest_points per geom: [N, G] for the geoms `low_geoms` (ids, in model order)."""
+    if tuple(qpos.shape) != (self.num_envs, self.mjm.nq):
+      raise ValueError(f"qpos must have shape ({self.num_envs}, {self.mjm.nq}), got {tuple(qpos.shape)}")
+    if not hasattr(self, "_probe"):
+      mjm = self.mjm
+      g = [i for i in range(mjm.ngeom) if mjm.geom_bodyid[i] != 0 and (mjm.geom_contype[i] or mjm.geom_conaffinity[i])]
+      if not g:
+        raise ValueError("the model has no colliding geom off the world body")
+      with wp.ScopedDevice(self.wp_device):
+        self._probe = mjw.make_data(mjm, nworld=self.num_envs, nconmax=1, njmax=1)
+      dev = self.torch_device
+      self._probe_qpos = wp.to_torch(self._probe.qpos)
+      self.low_geoms = g
+      self._low_geoms = torch.as_tensor(g, device=dev, dtype=torch.long)
+      typ = mjm.geom_type[g]
+      size = torch.as_tensor(mjm.geom_size[g], device=dev, dtype=torch.float32)
+      aabb = torch.as_tensor(mjm.geom_aabb[g], device=dev, dtype=torch.float32).reshape(-1, 6)
+      T = mujoco.mjtGeom
+      kind = {int(T.mjGEOM_SPHERE): 0, int(T.mjGEOM_CAPSULE): 1, int(T.mjGEOM_CYLINDER): 2,
+              int(T.mjGEOM_ELLIPSOID): 3, int(T.mjGEOM_BOX): 4}
+      self._low_kind = torch.as_tensor([kind.get(int(k), 5) for k in typ], device=dev)
+      self._low_size, self._low_aabb = size, aabb
+    with self._scoped():
+      self._probe_qpos.copy_(qpos.to(self._probe_qpos))
+      mjw.kinematics(self.m, self._probe)
+      g = self._low_geoms
+      z = wp.to_torch(self._probe.geom_xpos)[:, g, 2]  # [N, G]
+      r2 = wp.to_torch(self._probe.geom_xmat)[:, g, 2, :]  # world z of each geom axis [N, G, 3]
+      s, k = self._low_size, self._low_kind
+      az = r2[..., 2].abs()  # capsules and cylinders lie along their z axis
+      ext = torch.stack([
+        s[:, 0].expand_as(z),  # sphere
+        az * s[:, 1] + s[:, 0],  # capsule: the end cap
+        az * s[:, 1] + s[:, 0] * torch.sqrt((1.0 - az * az).clamp(min=0.0)),  # cylinder: the rim
+        torch.sqrt(((r2 * s) ** 2).sum(-1)),  # ellipsoid: its support along -z
+        (r2.abs() * s).sum(-1),  # box: the lowest corner
+        (r2.abs() * self._low_aabb[:, 3:]).sum(-1) - (r2 * self._low_aabb[:, :3]).sum(-1),  # bounding box
+      ], dim=-1).gather(-1, k.expand_as(z).unsqueeze(-1)).squeeze(-1)
+      return z - ext
+
   def design_obs(self) -> torch.Tensor:
     """The configuration as the policy observes it, [N, 2J]: lock mask, then lock angles, those of
     unlimited hinges (wheels, rotor hubs) wrapped into [-pi, pi). A lock on such a joint engages at

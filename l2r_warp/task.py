@@ -229,6 +229,9 @@ class SubTask:
   servo: Mapping[str, Servo] = dataclasses.field(default_factory=dict)
 
 
+START_POSES = ("configured", "model")
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:
   id: str
@@ -244,9 +247,17 @@ class TaskSpec:
   scheduler: SchedulerParams = SchedulerParams()
   start_y: float = 0.0  # start y ~ U(-start_y, start_y)
   start_yaw: float = 0.0  # start yaw ~ U(-start_yaw, start_yaw) (rad)
+  # how an episode starts: "configured", in the configuration the world is locked in (each locked
+  # joint at its angle, the robot lifted to clear the ground: ReconfigEnv._place); "model", from
+  # the model's pose (every joint at qpos0, the base start_height up), where the locks then pull
+  # the joints to their angles in the first steps (what every task did until session 34; kept
+  # where committed checkpoints learned from it)
+  start_pose: str = "configured"
   notes: str = ""
 
   def __post_init__(self):
+    if self.start_pose not in START_POSES:
+      raise ValueError(f"task {self.id}: start_pose must be one of {START_POSES}, got {self.start_pose!r}")
     if not self.subtasks:
       raise ValueError(f"task {self.id}: needs at least one sub-task")
     if not self.reward.updown_reach >= 0.0:

@@ -215,3 +215,85 @@ def test_captured_step_steps_exactly_as_eager_launches():
   assert e._graph is None and r._graph is not None  # the default captures
   assert (eager[5:, 1] - eager[4:-1, 1]).abs().max() > 1e-3  # it moves
   assert torch.equal(replayed, eager), (replayed - eager).abs().max()
+
+
+# A free body and a hinged child carrying one geom of each shape lowest_points treats, at tilted
+# local poses; the hinge's geom is a mesh (a tetrahedron: bounded by its box).
+SHAPES = """<mujoco>
+  <asset><mesh name="tet" vertex="0 0 0  0.3 0 0  0 0.2 0  0 0 0.25"/></asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <body name="base" pos="0 0 1">
+      <freejoint/>
+      <geom type="sphere" size="0.07" pos="0.3 0 0"/>
+      <geom type="capsule" size="0.04 0.2" pos="-0.2 0.1 0" euler="0.4 0.9 0"/>
+      <geom type="cylinder" size="0.1 0.05" pos="0 -0.3 0.1" euler="1.1 0 0.3"/>
+      <geom type="ellipsoid" size="0.12 0.05 0.08" pos="0.1 0.2 -0.1" euler="0.3 -0.5 0.8"/>
+      <geom type="box" size="0.1 0.05 0.15" pos="-0.3 -0.2 0.05" euler="0.2 0.3 -0.6"/>
+      <geom type="sphere" size="0.05" pos="0 0 0.5" contype="0" conaffinity="0"/>
+      <body name="arm" pos="0.4 0 0">
+        <joint name="hinge" type="hinge" axis="0 1 0"/>
+        <geom type="mesh" mesh="tet" pos="0.1 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def _surface_low(m, d, g, n=4000, seed=0):
+  """Brute force: the lowest of points on geom g's surface (directions on a sphere for the
+  curved shapes, the corners for boxes, the vertices for meshes), from MuJoCo's own poses."""
+  import mujoco
+  import numpy as np
+
+  rng = np.random.default_rng(seed)
+  u = rng.normal(size=(n, 3))
+  u /= np.linalg.norm(u, axis=1, keepdims=True)
+  c, R, s, t = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3), m.geom_size[g], m.geom_type[g]
+  T = mujoco.mjtGeom
+  if t == T.mjGEOM_SPHERE:
+    local = s[0] * u
+  elif t == T.mjGEOM_CAPSULE:
+    local = s[0] * u + np.outer(np.sign(u[:, 2]), [0, 0, s[1]])
+  elif t == T.mjGEOM_CYLINDER:
+    a = rng.uniform(0, 2 * np.pi, n)
+    local = np.stack([s[0] * np.cos(a), s[0] * np.sin(a), s[1] * np.sign(rng.uniform(-1, 1, n))], 1)
+  elif t == T.mjGEOM_ELLIPSOID:
+    local = s[:3] * u
+  elif t == T.mjGEOM_BOX:
+    local = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * s[:3]
+  else:  # mesh: its bounding box's corners in the geom frame
+    ab = m.geom_aabb[g].reshape(6)
+    local = ab[:3] + np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * ab[3:]
+  return (c + local @ R.T)[:, 2].min()
+
+
+def test_lowest_points_match_the_shapes_surfaces():
+  """Simulator.geom_lowest_points for three random poses (tilted base, bent hinge): each
+  colliding geom's lowest surface point, sampled from MuJoCo's own geom poses, within 2 mm (the
+  sampling's resolution), and lowest_points their minimum; the non-colliding sphere on top does
+  not count. The sim's own state is untouched."""
+  import mujoco
+  import numpy as np
+
+  sim = Simulator(SHAPES, 3, device="cpu")
+  m = mujoco.MjModel.from_xml_string(SHAPES)
+  d = mujoco.MjData(m)
+  rng = np.random.default_rng(1)
+  q = np.zeros((3, m.nq))
+  for w in range(3):
+    quat = rng.normal(size=4)
+    q[w, :7] = [0.2 * w, -0.1, 1.0 + w, *(quat / np.linalg.norm(quat))]
+    q[w, 7] = rng.uniform(-2, 2)
+  before = sim.qpos.clone()
+  qt = torch.tensor(q, dtype=torch.float32)
+  per_geom, low = sim.geom_lowest_points(qt), sim.lowest_points(qt)
+  assert torch.equal(sim.qpos, before)
+  assert sim.low_geoms == [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and m.geom_contype[g]]
+  for w in range(3):
+    d.qpos[:] = q[w]
+    mujoco.mj_kinematics(m, d)
+    want = [_surface_low(m, d, g) for g in sim.low_geoms]
+    for i, g in enumerate(sim.low_geoms):  # each shape on its own
+      assert abs(per_geom[w, i].item() - want[i]) < 2e-3, (w, mujoco.mjtGeom(m.geom_type[g]).name, per_geom[w, i].item(), want[i])
+    assert abs(low[w].item() - min(want)) < 2e-3

@@ -270,6 +270,64 @@ def test_leaving_the_narrow_map_ends_the_episode_and_touching_a_wall_does_not():
   assert dones.tolist() == [0, 1, 0] and not extras["time_outs"].any(), dones
 
 
+def _lowest_above_ground(env):
+  return env.sim.lowest_points(env.sim.qpos) - env.ground(env.sim.qpos[:, 0])
+
+
+def test_an_episode_starts_standing_in_its_configuration():
+  """car-leg-narrow's folded car (hip roll -75 deg, knee 75 deg) after a reset: every locked
+  joint at its lock angle, and the lowest point 0.02 m above the ground (as in the model's pose:
+  start_height 0.22 minus the tyre's radius 0.2), within 0.1 mm. Then 1 s at rest with zero
+  actions: the base rises less than 1 cm and moves slower than 0.7 m/s (a free fall from 0.02 m
+  ends at sqrt(2 g 0.02) = 0.63 m/s). Started from the model's pose instead, the locks swung the
+  legs through the floor and threw the robot 6 m up."""
+  env = make_env("car-leg-narrow", 2, device="cpu", subtask=1)
+  env.set_expert_configuration(1)
+  env.reset()
+  sim = env.sim
+  locked = sim.lock_mask > 0.5
+  q = sim.qpos[:, env._lock_qadr]
+  assert (q - sim.lock_angle)[locked].abs().max().item() < 1e-5
+  assert sim.lock_angle[locked].abs().max().item() > 1.3  # the folded legs: far from qpos0
+  assert (_lowest_above_ground(env) - 0.02).abs().max().item() < 1e-4
+  z0 = sim.qpos[:, 2].clone()
+  rise, speed = 0.0, 0.0
+  for _ in range(25):
+    _, _, dones, _ = env.step(torch.zeros(2, env.num_actions))
+    assert not dones.any()
+    rise = max(rise, (sim.qpos[:, 2] - z0).max().item())
+    speed = max(speed, sim.qvel[:, :3].norm(dim=1).max().item())
+  assert rise < 0.01 and speed < 0.7, (rise, speed)
+
+
+def test_a_configuration_chosen_before_the_first_step_is_started_in():
+  """env.set_configuration on a world that has not stepped since its reset places it in the new
+  configuration at once (a scheduler's restarted world, a primitive's new design); on one that
+  has stepped it only locks, and the joints keep their angles until the locks pull them. A task
+  with start_pose "model" (fly-walk-mount, for its committed checkpoints) keeps the model's pose."""
+  from tasks.car_leg import FOLDED
+
+  env = make_env("car-leg-narrow", 2, device="cpu", subtask=0)
+  env.set_expert_configuration(0)
+  env.reset()
+  env.step(torch.zeros(2, env.num_actions))
+  env.reset_idx(torch.tensor([0]))  # world 0 restarts, world 1 has stepped
+  mask, angles = env.configuration_tensors(FOLDED)
+  knee = env.sim.lockable.index("fl_knee")
+  env.set_configuration(mask.expand(2, -1), angles.expand(2, -1))
+  q = env.sim.qpos[:, env._lock_qadr[knee]]
+  assert abs(q[0].item() - angles[knee].item()) < 1e-5 and abs(q[1].item()) < 0.05, q
+  assert abs(_lowest_above_ground(env)[0].item() - 0.02) < 1e-4
+
+  fw = make_env("fly-walk-mount", 1, device="cpu", subtask=0)
+  fw.set_expert_configuration(0)
+  fw.reset()
+  assert fw.task.start_pose == "model"
+  assert fw.sim.qpos[0, fw._lock_qadr].abs().max().item() == 0.0  # the blades flat: qpos0
+  with pytest.raises(ValueError, match="start_pose must be one of"):
+    dataclasses.replace(fw.task, start_pose="folded")
+
+
 def test_car_configuration_drives_forward():
   """Car-leg's car: limbs locked straight, wheels driven: > 5 m forward in 2 s on the plane."""
   env, a = _expert("car-leg-stairs", 0, lambda n: 0.3 if n.endswith("_wheel") else 0.0)
@@ -410,9 +468,10 @@ def test_climber_sweep_cli_refuses_a_bad_setting(capsys):
 
 def test_legged_configuration_stands():
   """Car-leg's locked-leg walker (the example task file's: wheels locked, legs rolled 30 deg
-  down) stands: its locked legs lift the base above the height it starts at (tires on the
-  ground, legs flat), and over the next 1.6 s without command it stays there (within 10%) and
-  level (tilt < 10 deg)."""
+  down) starts standing in its configuration: the wheel 0.8 sin 30 = 0.4 m below the hip, the
+  tilted tyre reaching 0.05 sin 30 + 0.2 cos 30 = 0.198 m below its centre, 0.02 m of clearance:
+  the base 0.6182 m up (within 1 mm). Over the next 2 s without command its locked legs keep it
+  there (within 10%: the free knees sag a little), level (tilt < 10 deg), its episode running."""
   env, a = _expert(ROLL_LOCKED, 1, lambda n: 0.0)
 
   def height():
@@ -420,16 +479,13 @@ def test_legged_configuration_stands():
     return q[2].item() - env.ground(q[None, 0]).item()
 
   h_start = height()
-  for _ in range(10):
-    env.step(a)
-  h1 = height()
-  assert h1 > h_start + 0.05
-  for _ in range(40):
+  assert abs(h_start - (0.8 * 0.5 + 0.05 * 0.5 + 0.2 * math.cos(math.radians(30)) + 0.02)) < 1e-3, h_start
+  for _ in range(50):
     _, _, dones, _ = env.step(a)
     assert not dones[0]
   q = env.sim.qpos[0]
   up_z = 1 - 2 * (q[4] ** 2 + q[5] ** 2).item()
-  assert abs(height() - h1) < 0.1 * h1
+  assert abs(height() - h_start) < 0.1 * h_start
   assert math.degrees(math.acos(min(1.0, up_z))) < 10
 
 

@@ -79,5 +79,6 @@ class OnnxHierarchy:
         env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]),
                               validate=False, env_mask=torch.from_numpy(done).to(env.sim.torch_device))
         env.sim.set_servo(torch.from_numpy(self.servos[current]), env_mask=torch.from_numpy(done))
-        obs["design"] = env.get_observations()["design"].cpu().numpy()
+        # it now stands in that configuration (ReconfigEnv._place): its state as well as its design
+        obs = {k: v.cpu().numpy() for k, v in env.get_observations().items()}
     return np.array(choices), env.sim.qpos.cpu().numpy()

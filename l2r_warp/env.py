@@ -383,7 +383,8 @@ class ReconfigEnv(VecEnv):
 
   def set_configuration(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
     """Simulator.set_configuration; a world that has not stepped since its reset also starts in
-    it (_place), so a configuration chosen at an episode's start does not jerk the joints."""
+    it (_place), so a configuration chosen at an episode's start does not jerk the joints. Such a
+    world's derived quantities (sim.xpos, contacts) follow at its next step, or sim.forward()."""
     self.sim.set_configuration(mask, angles, env_ids, validate=validate, env_mask=env_mask)
     self._place(self._started(env_ids, env_mask))
 

@@ -177,10 +177,11 @@ class ReconfigEnv(VecEnv):
     self._target_yaw = torch.zeros(N, device=dev)
     self.nonfinite_resets = torch.zeros((), dtype=torch.long, device=dev)
     self.last_episode_S = torch.zeros(N, device=dev)  # S of each world's last finished episode
-    # how far the robot's lowest point is above the ground in the model's own start pose (every
-    # joint at qpos0, the base start_height up): where _place puts it in any configuration
-    q0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32).expand(N, -1).contiguous()
-    self._start_clearance = sim.lowest_points(q0)[0] - (float(sim.mjm.qpos0[2]) - task.robot.start_height)
+    if task.start_pose == "configured":
+      # how far the robot's lowest point is above the ground in the model's own start pose (every
+      # joint at qpos0, the base start_height up): where _place puts it in any configuration
+      q0 = torch.as_tensor(sim.mjm.qpos0, device=dev, dtype=torch.float32).expand(N, -1).contiguous()
+      self._start_clearance = sim.lowest_points(q0)[0] - (float(sim.mjm.qpos0[2]) - task.robot.start_height)
     self.reset()
 
   # ------------------------------------------------------------------ terrain lookups
@@ -378,7 +379,7 @@ class ReconfigEnv(VecEnv):
     if env_ids is None:
       return fresh
     sel = torch.zeros_like(fresh)
-    sel[torch.as_tensor(env_ids, device=fresh.device, dtype=torch.long)] = True
+    sel[self.sim._env_ids(env_ids)] = True
     return fresh & sel
 
   def set_configuration(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):

@@ -116,7 +116,7 @@ MOUNT = TaskSpec(
   start_y=0.0,
   # the committed checkpoints (pretrained/fly-walk-mount) learned from the model's pose: the walker
   # starts with its blades flat, and the locks fold them 40 deg down through the floor in the first
-  # steps, which stands it up at ~0.45 m. Started folded and clear of the ground instead
+  # steps, which stands it up at ~0.48 m. Started folded and clear of the ground instead
   # ("configured"), the committed walker crouches at 0.25 m and does not walk (RESULTS.md, session
   # 34): retrain the primitives before changing this
   start_pose="model",

@@ -45,6 +45,9 @@ def parse_args(argv=None):
   p.add_argument("--task", default=None, help="benchmark a task: raw MJWarp step of its model vs ReconfigEnv.step "
                  "with random actions (also counts crashes and non-finite resets)")
   p.add_argument("--env-steps", type=positive, default=None, help="with --task: total env steps (all worlds) to run")
+  p.add_argument("--subtask", type=int, default=None,
+                 help="with --task: every world starts at this sub-task's start, locked in its expert configuration "
+                 "(each reset places it there: the configured start); default: the map's start, no lock active")
   p.add_argument("--njmax", type=positive, default=128, help="constraint rows per world (both figures)")
   p.add_argument("--nconmax", type=positive, default=None, help="contacts per world (both figures)")
   return p.parse_args(argv)
@@ -130,8 +133,14 @@ def bench_task(args, device: str, card: str):
   from tasks import get_task
 
   task = get_task(args.task)
+  k = args.subtask
+  if k is not None and not 0 <= k < len(task.subtasks):
+    raise SystemExit(f"bench.py: --subtask {k} is not a sub-task of {task.id} (0 to {len(task.subtasks) - 1}: "
+                     + ", ".join(s.name for s in task.subtasks) + ")")
   for n in args.num_envs:
-    env = make_env(task, n, device=device)
+    env = make_env(task, n, device=device, subtask=k)
+    if k is not None:
+      env.set_expert_configuration(k)
     sim = env.sim
     sim._use_graph = not args.eager  # before its first step: the capture happens there
     xml = sim.spec.to_xml()
@@ -161,7 +170,7 @@ def bench_task(args, device: str, card: str):
     _sync(device)
     sim_rate = n * sim_steps * sim.decimation / (time.perf_counter() - t0)
     print(json.dumps({
-      "figure": "task_env_step", "task": task.id, "num_envs": n, "env_steps": n * steps,
+      "figure": "task_env_step", "task": task.id, "subtask": k, "num_envs": n, "env_steps": n * steps,
       "env_steps_per_s": round(n * steps / dt), "physics_steps_per_s": round(rate),
       "raw_mjwarp_physics_steps_per_s": round(raw), "ratio_vs_raw": round(rate / raw, 3),
       "sim_step_physics_steps_per_s": round(sim_rate), "sim_ratio_vs_raw": round(sim_rate / raw, 3),
@@ -181,6 +190,8 @@ def main(argv=None):
   import torch
 
   card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+  if args.subtask is not None and not args.task:
+    raise SystemExit("bench.py: --subtask needs --task")
   if args.task:
     return bench_task(args, device, card)
   xml = quadruped_xml(timestep=args.timestep, integrator=args.integrator)

@@ -146,6 +146,7 @@ class ReconfigEnv(VecEnv):
     # the hinges' angle features, in qpos order: q of a hinge with limits; (sin q, cos q) of one
     # without (task.obs.joint_angles "sincos"), none of one without ("omit"), or q as is ("raw")
     self.obs_joint_angles = o.joint_angles
+    self.obs_lateral = bool(o.lateral)
     unlimited = [int(sim.mjm.jnt_qposadr[j]) - 7 for j in range(1, sim.mjm.njnt) if not _hinge_limited(sim.mjm, j)]
     self._unlimited_q = torch.tensor(unlimited, device=dev, dtype=torch.long)
     self._sincos = o.joint_angles == "sincos" and bool(unlimited)
@@ -449,7 +450,10 @@ class ReconfigEnv(VecEnv):
     ).clamp(-o.clip, o.clip)
     lin = _quat_rotate_inv(quat, qvel[:, :3])
     height = pos[:, 2] - self.ground(pos[:, 0])
-    state = torch.cat([height[:, None], quat, lin, qvel[:, 3:6], self._angle_features(qpos), qvel[:, self._hinge_v]], dim=1)
+    parts = [height[:, None], quat, lin, qvel[:, 3:6], self._angle_features(qpos), qvel[:, self._hinge_v]]
+    if self.obs_lateral:
+      parts.append(pos[:, 1:2].clamp(-o.clip, o.clip))
+    state = torch.cat(parts, dim=1)
     design = sim.design_obs()
     return TensorDict({"task": terrain, "design": design, "state": state}, batch_size=[self.num_envs], device=sim.torch_device)
 
@@ -567,6 +571,16 @@ def require_joint_angles(env: "ReconfigEnv", mode: str, what: str, hint: str = "
   if mode != env.obs_joint_angles:
     raise ValueError(f"{what} observes the hinges without limits as {mode!r}, the env as {env.obs_joint_angles!r}: "
                      f"build the env from with_joint_angles(task, {mode!r}) {hint}".rstrip())
+
+
+def require_lateral(env: "ReconfigEnv", lateral: bool, what: str) -> None:
+  """Refuses `what` (a checkpoint, an exported hierarchy), whose state does (not) observe the base's
+  lateral position, on an env that observes it otherwise (ObsParams.lateral)."""
+  if bool(lateral) != env.obs_lateral:
+    seen = ("observes", "does not observe")
+    raise ValueError(f"{what} {seen[not lateral]} the base's lateral position y and the env {seen[not env.obs_lateral]} "
+                     f"(task {env.task.id!r}, ObsParams.lateral={env.obs_lateral}): it was trained on another version of "
+                     f"the task's observation; retrain it, or build the env from a TaskSpec with obs.lateral={bool(lateral)}")
 
 
 def make_env(task: str | TaskSpec, num_envs: int, device: str | None = None, seed: int = 0,

@@ -125,8 +125,9 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
       "design": {"size": int(obs["design"].shape[-1]), "layout": "lock mask [J] then lock angles [J], unlimited hinges' wrapped into [-pi, pi)"},
       "state": {"size": int(obs["state"].shape[-1]), "layout": "height above ground, base quat (w,x,y,z), base-frame "
                 "linear velocity, angular velocity, hinge angles (qpos order: q of a hinge with limits; of one "
-                "without, (sin q, cos q) if joint_angles is sincos, nothing if omit, else q), hinge qvel",
-                "joint_angles": env.obs_joint_angles},
+                "without, (sin q, cos q) if joint_angles is sincos, nothing if omit, else q), hinge qvel, then "
+                f"base y clipped to +-{env.task.obs.clip} if lateral",
+                "joint_angles": env.obs_joint_angles, "lateral": env.obs_lateral},
       "control_input_order": list(actor.obs_groups),
     },
     "deterministic_configuration": {"mask": mask[0].bool().tolist(), "angles": angles[0].tolist(),
@@ -170,6 +171,7 @@ def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
     "control_inputs": {"state": int(obs["state"].shape[-1]), "task": int(obs["task"].shape[-1]),
                        "design": int(obs["design"].shape[-1])},
     "joint_angles": e.obs_joint_angles,  # the state's hinges without limits: "raw", "sincos" or "omit" (primitive.json)
+    "lateral": e.obs_lateral,  # the state ends with the base's lateral position y
     "x_map_start": e.x_map_start,
     "L_map": e.L_map,
     "control_dt": e.dt,

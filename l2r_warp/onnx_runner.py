@@ -48,9 +48,10 @@ class OnnxHierarchy:
     Returns the chosen configuration per decision and the final qpos."""
     import torch
 
-    from l2r_warp.env import require_joint_angles
+    from l2r_warp.env import require_joint_angles, require_lateral
 
     require_joint_angles(env, self.meta.get("joint_angles", "raw"), "the hierarchy")  # older hierarchy.json: raw
+    require_lateral(env, self.meta.get("lateral", False), "the hierarchy")
     n = env.num_envs
     current = np.full(n, self.meta["initial"], dtype=np.int64)
     env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]))

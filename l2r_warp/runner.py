@@ -268,6 +268,7 @@ class AtomicRunner(OnPolicyRunner):
     saved["infos"] = {"train_cfg": self.cfg, "task": self.env.cfg.id, "subtask": getattr(self.env, "subtask", None),
                       "interval": getattr(self.env, "interval", None),
                       "obs_joint_angles": getattr(getattr(self.env, "env", self.env), "obs_joint_angles", None),
+                      "obs_lateral": getattr(getattr(self.env, "env", self.env), "obs_lateral", None),
                       **(infos or {})}
     atomic_torch_save(saved, path)
     self.logger.save_model(path, self.current_learning_iteration)

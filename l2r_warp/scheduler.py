@@ -26,7 +26,7 @@ from rsl_rl.env import VecEnv
 from rsl_rl.modules.distribution import Distribution
 from tensordict import TensorDict
 
-from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles, require_joint_angles
+from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles, require_joint_angles, require_lateral
 from l2r_warp.primitive import ControlActor, DesignTails, joint_ranges
 from l2r_warp.runner import check_ppo_step, checkpoint_infos, latest_checkpoint
 from l2r_warp.task import with_joint_angles
@@ -151,6 +151,7 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   if cfg is None:
     raise ValueError(f"{path} has no train_cfg: not a checkpoint written by PrimitiveRunner")
   require_joint_angles(env, checkpoint_joint_angles(ckpt.get("infos")), path, "(make_scheduler_env does)")
+  require_lateral(env, bool((ckpt.get("infos") or {}).get("obs_lateral")), path)  # absent: written before it existed
   obs = env.get_observations()
   sim = env.sim
   a_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}

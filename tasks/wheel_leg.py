@@ -96,5 +96,7 @@ TASK = TaskSpec(
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
   reward=RewardParams(heading=0.01, crash_penalty=10.0),
   termination=TerminationParams(max_tilt=deg(90), min_height=-0.5, max_height=15.0, max_lateral=0.25),
-  obs=ObsParams(spacing=0.05, count=25, behind=0.25, clip=1.0),
+  # the state observes y: the episode ends beyond |y| 0.25 (the source's plates beside the path),
+  # which a policy cannot keep clear of without seeing y
+  obs=ObsParams(spacing=0.05, count=25, behind=0.25, clip=1.0, lateral=True),
 )

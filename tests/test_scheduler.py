@@ -507,7 +507,7 @@ def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
   senv = make_scheduler_env(narrow, str(tmp_path / "raw"), 2, device="cpu")
   mjm = senv.env.sim.mjm
   assert senv.env.obs_joint_angles == "raw"
-  assert senv.env.get_observations()["state"].shape[-1] == 11 + (mjm.nq - 7) + (mjm.nv - 6)
+  assert senv.env.get_observations()["state"].shape[-1] == 11 + (mjm.nq - 7) + (mjm.nv - 6) + 1  # and y (lateral)
   _, rew, _, _ = senv.step(torch.zeros(2, 1))  # the raw primitives act on the raw state
   assert torch.isfinite(rew).all()
   assert make_scheduler_env(narrow, str(tmp_path / "sincos"), 2, device="cpu").env.obs_joint_angles == "sincos"
@@ -522,6 +522,13 @@ def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
   with pytest.raises(ValueError, match="as 'raw', the env as 'sincos'"):
     load_primitive(str(tmp_path / "raw" / "subtask_0" / "model_0.pt"),
                    make_env(with_joint_angles(narrow, "sincos"), 2, device="cpu"), 0)
+  # a checkpoint of the lane before its state observed y (no obs_lateral record) is refused by name
+  sub0 = tmp_path / "sincos" / "subtask_0" / "model_0.pt"
+  ckpt = torch.load(sub0, map_location="cpu", weights_only=False)
+  assert ckpt["infos"].pop("obs_lateral") is True
+  torch.save(ckpt, sub0)
+  with pytest.raises(ValueError, match="does not observe the base's lateral position y and the env observes"):
+    load_primitive(str(sub0), make_env(with_joint_angles(narrow, "sincos"), 2, device="cpu"), 0)
 
 
 def test_exported_hierarchy_runs_without_torch_models(tmp_path):

@@ -106,7 +106,8 @@ def test_env_contract(task_id):
   assert env.obs_joint_angles == task.obs.joint_angles  # the task's (default raw: every hinge angle as it is)
   n_unl = sum(1 for j in range(1, sim.mjm.njnt) if not sim.mjm.jnt_limited[j])  # hinges without limits
   n_angles = (sim.mjm.nq - 7) + {"raw": 0, "sincos": n_unl, "omit": -n_unl}[env.obs_joint_angles]
-  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + n_angles + (sim.mjm.nv - 6))
+  assert env.obs_lateral == task.obs.lateral  # y last where the map has lateral structure (narrow, wheel-leg)
+  assert obs["state"].shape == (2, 1 + 4 + 3 + 3 + n_angles + (sim.mjm.nv - 6) + task.obs.lateral)
   assert env.num_actions == sim.nu and env.max_episode_length == round(task.horizon / env.dt)
   assert J == len(task.robot.lockable)
 
@@ -137,6 +138,29 @@ def test_env_contract(task_id):
   assert (rew < -task.reward.crash_penalty / 2).all(), rew
   assert (rew > -task.reward.crash_penalty * 1.5).all(), rew  # the penalty once, not more
   assert sim.qpos[1, 0].item() == pytest.approx(env.start_x[1].item(), abs=1e-4)  # back at its start
+
+
+def test_the_lateral_position_is_observed_where_the_map_has_lateral_structure():
+  """ObsParams.lateral: car-leg-narrow's state ends with the base's y (its lane is |y| < 0.6, which
+  the terrain profile, a function of x, cannot show), clipped to +-obs.clip; a world left of the
+  lane and one right of it, otherwise alike, differ in that entry alone. The stairs, whose map has
+  no lateral structure, observe no y."""
+  narrow, stairs = get_task("car-leg-narrow"), get_task("car-leg-stairs")
+  assert narrow.obs.lateral and get_task("wheel-leg").obs.lateral and not stairs.obs.lateral
+  env = make_env(narrow, 3, device="cpu")
+  q = env.sim.qpos[:1].clone().expand(3, -1).clone()  # world 0's start (yaw and all) in every world
+  q[:, 1] = torch.tensor([0.45, -0.45, 25.0])
+  env.sim.reset(qpos=q, qvel=torch.zeros(3, env.sim.mjm.nv), validate=False)
+  state = env.get_observations()["state"]
+  assert state[:, -1].tolist() == pytest.approx([0.45, -0.45, narrow.obs.clip])
+  assert torch.equal(state[0, :-1], state[1, :-1])  # only y tells the two sides apart
+  flat = make_env(stairs, 2, device="cpu")
+  assert not flat.obs_lateral
+  q = flat.sim.qpos[:1].clone().expand(2, -1).clone()
+  q[1, 1] += 0.45
+  flat.sim.reset(qpos=q, qvel=torch.zeros(2, flat.sim.mjm.nv), validate=False)
+  state = flat.get_observations()["state"]
+  assert torch.equal(state[0], state[1])  # no y in the stairs' state
 
 
 def test_hinges_without_limits_are_observed_by_their_angle_mod_2pi():

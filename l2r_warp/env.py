@@ -115,6 +115,7 @@ class ReconfigEnv(VecEnv):
     self._ground = torch.as_tensor(prof["ground"], device=dev)
     self._ceiling = torch.as_tensor(prof["ceiling"], device=dev)
     self._surface = torch.as_tensor(prof["surface"], device=dev)
+    self._halfwidth = torch.as_tensor(prof["halfwidth"], device=dev)
     self._scale = None  # per-world relief scale of the terrain curriculum (None: the task's map)
     self.curriculum = task.subtasks[subtask].curriculum if curriculum and subtask is not None else None
     if self.curriculum is not None:
@@ -210,6 +211,18 @@ class ReconfigEnv(VecEnv):
     """The lowest ceiling over [x - reach, x + reach], sampled every reach / 4: a robot reaching
     `reach` metres fore and aft of x is under a roof wherever this is."""
     return torch.stack([self.ceiling(x + reach * k / 4) for k in range(-4, 5)]).amin(0)
+
+  def halfwidth(self, x):
+    """The free half-width at x: walls stand at |y| >= it (the map's half-width where there are none)."""
+    return self._profile(self._halfwidth, x)
+
+  def terrain_profile(self, xs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """o_t at sample points xs ([N, count]) for bases at height z ([N, 1]): ground, ceiling and
+    water surface minus z, then (ObsParams.lateral) the free half-width; clipped to +-obs.clip."""
+    parts = [self.ground(xs) - z, self.ceiling(xs) - z, self.surface(xs) - z]
+    if self.obs_lateral:
+      parts.append(self.halfwidth(xs))
+    return torch.cat(parts, dim=1).clamp(-self.task.obs.clip, self.task.obs.clip)
 
   def surface(self, x):
     w = self._profile(self._surface, x)
@@ -445,9 +458,7 @@ class ReconfigEnv(VecEnv):
     o = self.task.obs
     xs = pos[:, :1] + self._obs_offsets[None, :]
     z = pos[:, 2:3]
-    terrain = torch.cat(
-      [self.ground(xs) - z, self.ceiling(xs) - z, self.surface(xs) - z], dim=1
-    ).clamp(-o.clip, o.clip)
+    terrain = self.terrain_profile(xs, z)
     lin = _quat_rotate_inv(quat, qvel[:, :3])
     height = pos[:, 2] - self.ground(pos[:, 0])
     parts = [height[:, None], quat, lin, qvel[:, 3:6], self._angle_features(qpos), qvel[:, self._hinge_v]]

@@ -120,8 +120,8 @@ def export_primitive(alg, env, out_dir: str, subtask: int | None = None) -> dict
     "actuators": [sim.mjm.actuator(i).name for i in range(sim.nu)],
     "observation": {
       "task": {"size": int(obs["task"].shape[-1]), "layout": "ground, ceiling, water surface minus base z at "
-               f"x + {env.task.obs.spacing} * k - {env.task.obs.behind}, k < {env.task.obs.count}; clipped to "
-               f"+-{env.task.obs.clip}"},
+               f"x + {env.task.obs.spacing} * k - {env.task.obs.behind}, k < {env.task.obs.count}, then the free "
+               f"half-width there if lateral; clipped to +-{env.task.obs.clip}"},
       "design": {"size": int(obs["design"].shape[-1]), "layout": "lock mask [J] then lock angles [J], unlimited hinges' wrapped into [-pi, pi)"},
       "state": {"size": int(obs["state"].shape[-1]), "layout": "height above ground, base quat (w,x,y,z), base-frame "
                 "linear velocity, angular velocity, hinge angles (qpos order: q of a hinge with limits; of one "

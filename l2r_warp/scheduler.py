@@ -176,12 +176,9 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
 
 def _subtask_start_obs(env: ReconfigEnv, subtask: int) -> torch.Tensor:
   """o_t of a robot standing at the sub-task's start (the terrain profile there)."""
-  o = env.task.obs
   x = env._subtask_x[subtask].view(1, 1)
   z = env.ground(x.view(1)) + env.task.robot.start_height
-  xs = x + env._obs_offsets[None, :]
-  terrain = torch.cat([env.ground(xs) - z, env.ceiling(xs) - z, env.surface(xs) - z], dim=1)
-  return terrain.clamp(-o.clip, o.clip)
+  return env.terrain_profile(x + env._obs_offsets[None, :], z.view(1, 1))
 
 
 def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] | None = None) -> list[Primitive]:

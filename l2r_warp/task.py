@@ -111,11 +111,13 @@ class ObsParams:
   # (`obs_joint_angles` in infos). "omit" leaves them out: a round wheel's angle carries nothing, and
   # a wheel that has turned for 100 m reads as no wheel in a policy's training does (car-leg-stairs).
   joint_angles: str = "raw"
-  # the state also observes the base's lateral position y (clipped to +-clip), last. A map with
-  # lateral structure needs it: a lane 1.2 m wide, or plates beside a path, are invisible to the
-  # terrain profile (a function of x alone), and a policy that cannot see y can keep its heading
-  # but not find the lane again (car-leg-narrow: RESULTS.md, session 35). TASKS' sources observe
-  # the full qpos, y included. Checkpoints record theirs (`obs_lateral` in infos).
+  # the map's lateral structure is observed: the state ends with the base's y (clipped to +-clip),
+  # and the profile gets a fourth row, the free half-width at each point (walls at |y| >= it; the
+  # map's half-width where there are none, clipped). A lane 1.2 m wide, or plates beside a path,
+  # are invisible to ground, ceiling and surface; a policy that cannot see y can keep its heading
+  # but not find the lane again, and one that cannot see the walls cannot slow for the mouth
+  # (car-leg-narrow: RESULTS.md, session 35). TASKS' sources observe the full qpos, y included,
+  # and x, which places their fixed walls. Checkpoints record theirs (`obs_lateral` in infos).
   lateral: bool = False
 
   def __post_init__(self):

@@ -36,6 +36,7 @@ class _Builder:
   ground: list = dataclasses.field(default_factory=list)  # (x0, x1, z0, z1) linear pieces
   ceiling: list = dataclasses.field(default_factory=list)  # (x0, x1, z)
   surface: list = dataclasses.field(default_factory=list)  # (x0, x1, z)
+  halfwidth: list = dataclasses.field(default_factory=list)  # (x0, x1, w): walls at |y| >= w
   n: int = 0
 
   def box(self, kind: str, x0: float, x1: float, z0: float, z1: float, y0: float | None = None, y1: float | None = None):
@@ -75,6 +76,7 @@ class Tunnel:
     if self.width is not None:
       for y0, y1 in ((self.width / 2, self.width / 2 + 0.5), (-self.width / 2 - 0.5, -self.width / 2)):
         b.box("wall", x, x + self.length, z, z + self.clearance, y0=y0, y1=y1)
+      b.halfwidth.append((x, x + self.length, self.width / 2))
     return x + self.length, z
 
 
@@ -135,6 +137,7 @@ class NarrowLane:
     b.floor(x, x + self.length, z)
     b.box("wall", x, x + self.length, z, z + self.wall_height, y0=self.width / 2, y1=b.width / 2)
     b.box("wall", x, x + self.length, z, z + self.wall_height, y0=-b.width / 2, y1=-self.width / 2)
+    b.halfwidth.append((x, x + self.length, self.width / 2))
     return x + self.length, z
 
 
@@ -258,7 +261,8 @@ class Map:
                               conaffinity=0, group=1, rgba=[0.2, 0.45, 0.8, 0.35])
 
   def profiles(self) -> dict[str, np.ndarray]:
-    """Ground, ceiling and water surface on x = x0 + i * resolution, i < n."""
+    """Ground, ceiling and water surface on x = x0 + i * resolution, i < n; and the free
+    half-width (walls at |y| >= it: a lane's, a walled tunnel's; the map's half-width elsewhere)."""
     b, _, _, x_last = self._layout()
     x0 = min(p[0] for p in b.ground)
     n = int(math.ceil((x_last - x0) / self.resolution)) + 1
@@ -277,5 +281,10 @@ class Map:
     for a, c, z in b.surface:
       sel = (xs >= a) & (xs <= c)
       surface[sel] = np.maximum(surface[sel], z)
+    halfwidth = np.full(n, self.width / 2)
+    for a, c, w in b.halfwidth:
+      sel = (xs >= a) & (xs < c)
+      halfwidth[sel] = np.minimum(halfwidth[sel], w)
     return {"x0": np.float32(x0), "dx": np.float32(self.resolution), "ground": ground.astype(np.float32),
-            "ceiling": ceiling.astype(np.float32), "surface": surface.astype(np.float32)}
+            "ceiling": ceiling.astype(np.float32), "surface": surface.astype(np.float32),
+            "halfwidth": halfwidth.astype(np.float32)}

@@ -124,9 +124,10 @@ NARROW = TaskSpec(
   sim=SIM,
   # the wheels' angles stay out of the state, as on the stairs: by the lane (195 m from the map's
   # start) they have turned ~975 rad, where the lane primitive's episodes (3 m before it) start them
-  # at 0, and raw angles that far out of training stalled the stairs clones after the switch. The
-  # state observes y: the lane is at |y| < 0.6, and without y a policy cannot find it (session 35:
-  # 90% of the folded car's episodes stayed against the wall beside the lane's mouth)
+  # at 0, and raw angles that far out of training stalled the stairs clones after the switch.
+  # `lateral`: the state observes y and the profile the lane's half-width ahead. Without them no
+  # policy could find the lane or slow for its mouth (session 35: 92% of the trained folded car's
+  # episodes stayed against the wall beside it; examples/car_leg_narrow_scripted.py gets in)
   obs=ObsParams(joint_angles="omit", lateral=True),
   train=TrainParams(learning_rate=4e-4, entropy_coef=0.02, eps_start=0.05, eps_end=0.01),
   # touching the lane's walls does not end an episode (TASKS Sec. 4: the source's collision check

@@ -1,6 +1,8 @@
 import os
 import sys
 
+# the scripted controllers of examples/ (car_leg_scripted, car_leg_narrow_scripted) import by name
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
 # one kernel cache for every test run (first CPU compile of the MJWarp step takes ~1 minute)
 os.environ.setdefault("WARP_CACHE_PATH", os.path.join(os.path.dirname(__file__), "..", ".warp_cache"))
 
@@ -29,7 +31,6 @@ def device():
 
 
 def _before_first_riser(offset: float, **fields):
-  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
   from car_leg_scripted import climber_env
 
   return climber_env(1, "cpu", offset, **fields)

@@ -83,7 +83,9 @@ def test_scheduler_acts_every_interval_steps():
   assert (s.env.episode_length_buf - before).tolist() == [4, 4]
   assert s.max_episode_length == -(-s.env.max_episode_length // 4)
   K = 2
-  assert obs["policy"].shape == (2, 1 + 75 + s.env.get_observations()["state"].shape[-1] + K + 1)
+  o = s.env.get_observations()  # progress, the profile (4 rows of 25 on the narrow task: lateral), state, one-hot, transition
+  assert o["task"].shape[-1] == 100
+  assert obs["policy"].shape == (2, 1 + 100 + o["state"].shape[-1] + K + 1)
 
 
 def test_a_world_that_ends_mid_interval_restarts_in_the_initial_configuration():

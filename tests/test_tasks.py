@@ -101,7 +101,7 @@ def test_env_contract(task_id):
   J, K = sim.num_locks, task.obs.count
   obs = env.get_observations()
   assert set(obs.keys()) == {"task", "design", "state"}
-  assert obs["task"].shape == (2, 3 * K)
+  assert obs["task"].shape == (2, (3 + task.obs.lateral) * K)  # and the free half-width, where lateral
   assert obs["design"].shape == (2, 2 * J)
   assert env.obs_joint_angles == task.obs.joint_angles  # the task's (default raw: every hinge angle as it is)
   n_unl = sum(1 for j in range(1, sim.mjm.njnt) if not sim.mjm.jnt_limited[j])  # hinges without limits
@@ -275,6 +275,81 @@ def test_the_narrow_lane_is_the_only_way_past_its_walls():
     assert abs(dist - 0.6) < 1e-6 and name.startswith("wall"), (side, dist, name)
   # the floor plane has no edge: leaving the map's width ends the episode, touching a wall does not
   assert task.termination.max_lateral == half and not task.termination.contact
+
+
+def test_the_profile_shows_the_walls_where_the_rays_meet_them():
+  """ObsParams.lateral's profile row, the free half-width, against MuJoCo rays along +-y from the
+  centre line: at every point the policy samples, half of them before car-leg-narrow's lane (x 5)
+  and half in it, the row is the distance to the wall the rays meet, 0.6 m inside the lane; before it the
+  rays meet nothing and the row is the map's 20-m half-width clipped to obs.clip (10). The same
+  for wheel-leg's walled tunnel (its walls at 0.125 m). A task without `lateral` has three rows."""
+  import mujoco
+  import numpy as np
+
+  from l2r_warp.env import build_spec
+
+  for task_id, z_probe in (("car-leg-narrow", 0.3), ("wheel-leg", 0.1)):  # below each one's wall tops
+    task = get_task(task_id)
+    env = make_env(task, 1, device="cpu")
+    m = build_spec(task)[0].compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    K = task.obs.count
+    lane = {"car-leg-narrow": 1, "wheel-leg": 1}[task_id]  # the lane, the tunnel
+    x_seg = task.map.segment_starts()[lane][0]
+    o = task.obs  # half the samples before the walls, half between them, each half a spacing off their start
+    x0 = x_seg - (K // 2) * o.spacing + o.behind + o.spacing / 2
+    q = env.sim.qpos.clone()
+    q[0, 0], q[0, 1] = x0, 0.0
+    env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel), validate=False)
+    row = env.get_observations()["task"][0, 3 * K:]
+    assert row.numel() == K
+    xs = x0 + env._obs_offsets
+    inside = 0
+    for x, w in zip(xs.tolist(), row.tolist()):
+      z = env.ground(torch.tensor([x])).item() + z_probe
+      gid = np.array([-1], dtype=np.int32)
+      hits = [mujoco.mj_ray(m, d, np.array([x, 0.0, z]), np.array([0.0, side, 0.0]), None, 1, -1, gid) for side in (1, -1)]
+      if hits[0] < 0:  # no wall on this side: the map's half-width, clipped
+        assert hits[1] < 0 and w == pytest.approx(min(task.map.width / 2, task.obs.clip)), (task_id, x, w)
+      else:
+        inside += 1
+        assert hits == pytest.approx([w, w], abs=1e-5), (task_id, x, w, hits)
+    assert 0 < inside < K, (task_id, inside)  # some samples before the walls, some between them
+  assert get_task("car-leg-stairs").obs.lateral is False
+  stairs = make_env("car-leg-stairs", 1, device="cpu")
+  assert stairs.get_observations()["task"].shape[-1] == 3 * stairs.task.obs.count
+
+
+def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
+  """car-leg-narrow's folded car (1.11 m wide in the 1.2-m lane) from its sub-task's own start,
+  at rest 3 m before the lane with a heading within 18 deg, for 5 s under
+  examples/car_leg_narrow_scripted.py:drive_centred. It reads only the observation. It slows for
+  the lane it sees ahead in the profile's half-width row (0.5 m/s + 0.3 m/s per metre away),
+  straightens, and speeds up once inside. Every one of 8 worlds is then past x 15 (10 m in),
+  centred within 5 cm, at 7 m/s or more, and none ended. The same 8 starts driven at the
+  inside speed all the way (v_mouth 8, k_d 0; the lane not used) mostly stay against the wall
+  beside the mouth, as session 35's trained folded car did: at most 2 get in (none did when
+  this was written)."""
+  from car_leg_narrow_scripted import drive_centred
+
+  env = make_env("car-leg-narrow", 16, device="cpu", seed=0, subtask=1)
+  env.set_expert_configuration(1)
+  q = env.sim.qpos.clone()
+  q[8:] = q[:8]  # worlds 8-15 start as 0-7 do
+  env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel), validate=False)
+  blind = torch.arange(16) >= 8
+  v_mouth = torch.where(blind, 8.0, 0.5)
+  k_d = torch.where(blind, 0.0, 0.3)
+  ended = torch.zeros(16, dtype=torch.bool)
+  for k in range(int(round(5.0 / env.dt))):
+    _, _, dones, _ = env.step(drive_centred(env, k, v_mouth=v_mouth, k_d=k_d))
+    ended |= dones.bool()
+  x, y, vx = env.sim.qpos[:, 0], env.sim.qpos[:, 1], env.sim.qvel[:, 0]
+  lane = env.task.map.segment_starts()[1][0]
+  assert not ended[:8].any(), ended
+  assert (x[:8] > lane + 10.0).all() and (y[:8].abs() < 0.05).all() and (vx[:8] > 7.0).all(), (x, y, vx)
+  assert ((x[8:] > lane + 2.0) & ~ended[8:]).sum().item() <= 2, (x[8:], ended[8:])
 
 
 def test_leaving_the_narrow_map_ends_the_episode_and_touching_a_wall_does_not():

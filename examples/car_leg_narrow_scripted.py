@@ -34,8 +34,8 @@ LEGS = ("fl", "fr", "rl", "rr")
 
 
 def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: float = 0.5, k_d: float = 0.3,
-                  kv: float = 0.5, k_y: float = 4.0, max_heading: float = 0.15, d_straight: float = 1.5,
-                  d_full: float = 6.0, lane_heading: float = 0.02, k_yaw: float = 3.0, k_rate: float = 0.3,
+                  kv: float = 0.5, k_y: float = 1.0, max_heading: float = 0.6, d_straight: float = 1.5,
+                  d_full: float = 8.0, lane_heading: float = 0.02, k_yaw: float = 3.0, k_rate: float = 0.3,
                   max_turn: float = 0.3) -> torch.Tensor:
   """Wheel commands in [-1, 1] (every other actuator 0: locked).
 

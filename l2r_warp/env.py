@@ -135,6 +135,8 @@ class ReconfigEnv(VecEnv):
     self._spread = any(st.start_spread > 0 for st in task.subtasks)  # else no draw: other tasks' starts as before
     self._subtask_yaw = torch.tensor([float(st.start_yaw) for st in task.subtasks], device=dev)
     self._yaw_spread = any(st.start_yaw > 0 for st in task.subtasks)
+    self._subtask_y = torch.tensor([float(st.start_y) for st in task.subtasks], device=dev)
+    self._y_spread = any(st.start_y > 0 for st in task.subtasks)
     # per sub-task, each lockable joint's start-angle spread (rad; 0: its qpos0)
     spread = [[float(st.start_joint_spread.get(j, 0.0)) for j in sim.lockable] for st in task.subtasks]
     self._joint_spread = torch.tensor(spread, device=dev).view(len(task.subtasks), -1)
@@ -316,6 +318,8 @@ class ReconfigEnv(VecEnv):
       x = x - torch.rand(n, generator=gen, device=dev) * self._subtask_spread[sub]
     if self._yaw_spread and self.subtask is not None:
       yaw = yaw + (torch.rand(n, generator=gen, device=dev) * 2 - 1) * self._subtask_yaw[sub]
+    if self._y_spread and self.subtask is not None:  # drawn last: tasks without it keep their starts
+      y = y + (torch.rand(n, generator=gen, device=dev) * 2 - 1) * self._subtask_y[sub]
     z = self.ground(x) + t.robot.start_height
     qpos = self._qpos0.expand(n, -1).clone()
     qpos[:, 0], qpos[:, 1], qpos[:, 2] = x, y, z

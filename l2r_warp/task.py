@@ -135,10 +135,11 @@ def with_joint_angles(task: "TaskSpec", mode: str) -> "TaskSpec":
 
 def without_start_spreads(task: "TaskSpec", subtask: int, **fields) -> "TaskSpec":
   """`task` with sub-task `subtask`'s episodes all starting at its own start: no start_spread,
-  start_yaw or start_joint_spread (the spreads that training uses); `fields` replace more of that
+  start_yaw, start_y or start_joint_spread (the spreads that training uses); `fields` replace more of that
   sub-task's fields (e.g. x)."""
   subs = list(task.subtasks)
-  subs[subtask] = dataclasses.replace(subs[subtask], start_spread=0.0, start_yaw=0.0, start_joint_spread={}, **fields)
+  subs[subtask] = dataclasses.replace(subs[subtask], start_spread=0.0, start_yaw=0.0, start_y=0.0, start_joint_spread={},
+                                      **fields)
   return dataclasses.replace(task, subtasks=subs)
 
 
@@ -217,10 +218,12 @@ class SubTask:
   the sub-terrain before (a hierarchy hands over there, in whatever pose the previous primitive
   stopped in); the heuristic scheduler still switches at x. `start_yaw`: its episodes' headings
   are drawn from U(-start_yaw, start_yaw) rad on top of the task's, for the same reason (a
-  previous primitive hands over a little turned). `start_joint_spread`: joint name -> s (rad);
+  previous primitive hands over a little turned). `start_y`: its episodes start at a lateral
+  position drawn from U(-start_y, start_y) m on top of the task's (a car that does not hold the
+  centre line hands over off it). `start_joint_spread`: joint name -> s (rad);
   those joints' angles start at U(-s, s) (a rotor's phase, say, which the previous configuration
   leaves wherever it was, and which a clone would otherwise read as the time since take-off).
-  All three apply to a primitive's episodes only; a hierarchy's episodes start at the map's start
+  All four apply to a primitive's episodes only; a hierarchy's episodes start at the map's start
   as before. `servo`: joint name -> Servo, the actuators whose actions this sub-task's primitive
   gives as servo targets (in primitive training and evaluation, and in a hierarchy while this
   primitive drives); the others stay motors."""
@@ -233,6 +236,7 @@ class SubTask:
   curriculum: TerrainCurriculum | None = None
   start_spread: float = 0.0
   start_yaw: float = 0.0
+  start_y: float = 0.0
   start_joint_spread: Mapping[str, float] = dataclasses.field(default_factory=dict)
   servo: Mapping[str, Servo] = dataclasses.field(default_factory=dict)
 
@@ -276,6 +280,8 @@ class TaskSpec:
         raise ValueError(f"task {self.id}: sub-task {st.name} start_spread must be >= 0 m, got {st.start_spread}")
       if not 0.0 <= st.start_yaw <= math.pi:
         raise ValueError(f"task {self.id}: sub-task {st.name} start_yaw must be in [0, pi] rad, got {st.start_yaw}")
+      if not st.start_y >= 0.0:
+        raise ValueError(f"task {self.id}: sub-task {st.name} start_y must be >= 0 m, got {st.start_y}")
       bad = sorted(set(st.start_joint_spread) - names)
       if bad:
         raise ValueError(f"task {self.id}: sub-task {st.name} start_joint_spread names unknown joints {bad}; "

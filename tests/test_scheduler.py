@@ -263,18 +263,19 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     if mode == "hierarchy":
       assert data["scheduler_checkpoint"] == "model_0.pt"
       hier = data
-  # a primitive evaluated from its own sub-task's start (the lane, 3 m before it): 1 decision of 0.12 s
-  # leaves it within 0.5 m of there; S still counts from the map's start
+  # a primitive evaluated from its own sub-task's start (the lane, 3 to 20 m before it): 1 decision
+  # of 0.12 s leaves it within 0.5 m of there; S still counts from the map's start
   from l2r_warp.evaluation import EvaluationError, evaluate
   from tasks import get_task
 
   narrow = get_task("car-leg-narrow")
   r = evaluate(narrow, str(rd), "primitive", subtask=1, episodes=2, seeds=[0], device="cpu", interval=3, seconds=0.12,
                start_subtask=1)
-  x_lane = narrow.map.segment_starts()[1][0] - 3.0
+  x_lane = narrow.map.segment_starts()[1][0] - 3.0  # its episodes start up to start_spread back from there
   S_lane = (x_lane - narrow.map.x_start) / r["L_map"]
+  S_back = S_lane - narrow.subtasks[1].start_spread / r["L_map"]
   assert r["start_subtask"] == 1 and r["seeds"]["0"]["switches"] == [0, 0]
-  assert all(abs(v - S_lane) < 0.5 / r["L_map"] for v in r["seeds"]["0"]["S"]), (r["seeds"]["0"]["S"], S_lane)
+  assert all(S_back - 0.5 / r["L_map"] < v < S_lane + 0.5 / r["L_map"] for v in r["seeds"]["0"]["S"]), (r["seeds"]["0"]["S"], S_lane)
   with pytest.raises(EvaluationError, match="start_subtask must be in"):
     evaluate(narrow, str(rd), "primitive", episodes=2, device="cpu", start_subtask=2)
   with pytest.raises(EvaluationError, match="seeds must name at least one seed"):

@@ -321,6 +321,22 @@ def test_the_profile_shows_the_walls_where_the_rays_meet_them():
   assert stairs.get_observations()["task"].shape[-1] == 3 * stairs.task.obs.count
 
 
+def test_the_lane_primitive_starts_spread_back_and_sideways():
+  """car-leg-narrow's lane sub-task (SubTask start_spread 17, start_y 3): its primitive's episodes
+  start between x -15 and 2 (3 to 20 m before the lane), within 3 m of the centre line, both
+  spread; a hierarchy's start on the centre line at the map's start. A negative start_y is
+  refused by name."""
+  task = get_task("car-leg-narrow")
+  q = make_env(task, 32, device="cpu", seed=0, subtask=1).sim.qpos
+  x, y = q[:, 0], q[:, 1]
+  assert ((x >= -15.0 - 1e-5) & (x <= 2.0 + 1e-5)).all() and x.max() - x.min() > 8.0, x
+  assert (y.abs() <= 3.0 + 1e-5).all() and y.max() - y.min() > 3.0, y
+  q = make_env(task, 4, device="cpu", seed=0).sim.qpos
+  assert torch.equal(q[:, 1], torch.zeros(4)) and torch.allclose(q[:, 0], torch.full((4,), task.map.x_start)), q[:, :2]
+  with pytest.raises(ValueError, match="sub-task lane start_y must be >= 0 m, got -1.0"):
+    dataclasses.replace(task, subtasks=[task.subtasks[0], dataclasses.replace(task.subtasks[1], start_y=-1.0)])
+
+
 def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
   """car-leg-narrow's folded car (1.11 m wide in the 1.2-m lane) from its sub-task's own start,
   at rest 3 m before the lane with a heading within 18 deg, for 5 s under
@@ -333,7 +349,10 @@ def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
   this was written)."""
   from car_leg_narrow_scripted import drive_centred
 
-  env = make_env("car-leg-narrow", 16, device="cpu", seed=0, subtask=1)
+  task = get_task("car-leg-narrow")  # the lane's own start without its spread back and sideways
+  subs = list(task.subtasks)
+  subs[1] = dataclasses.replace(subs[1], start_spread=0.0, start_y=0.0)
+  env = make_env(dataclasses.replace(task, subtasks=subs), 16, device="cpu", seed=0, subtask=1)
   env.set_expert_configuration(1)
   q = env.sim.qpos.clone()
   q[8:] = q[:8]  # worlds 8-15 start as 0-7 do

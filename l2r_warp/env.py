@@ -589,11 +589,12 @@ def require_joint_angles(env: "ReconfigEnv", mode: str, what: str, hint: str = "
 
 
 def require_lateral(env: "ReconfigEnv", lateral: bool, what: str) -> None:
-  """Refuses `what` (a checkpoint, an exported hierarchy), whose state does (not) observe the base's
-  lateral position, on an env that observes it otherwise (ObsParams.lateral)."""
+  """Refuses `what` (a checkpoint, an exported hierarchy), which does (not) observe the map's lateral
+  structure, on an env that observes it otherwise (ObsParams.lateral)."""
   if bool(lateral) != env.obs_lateral:
     seen = ("observes", "does not observe")
-    raise ValueError(f"{what} {seen[not lateral]} the base's lateral position y and the env {seen[not env.obs_lateral]} "
+    raise ValueError(f"{what} {seen[not lateral]} the map's lateral structure (the base's y, the free half-width "
+                     f"ahead) and the env {seen[not env.obs_lateral]} it "
                      f"(task {env.task.id!r}, ObsParams.lateral={env.obs_lateral}): it was trained on another version of "
                      f"the task's observation; retrain it, or build the env from a TaskSpec with obs.lateral={bool(lateral)}")
 

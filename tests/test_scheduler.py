@@ -530,7 +530,7 @@ def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
   ckpt = torch.load(sub0, map_location="cpu", weights_only=False)
   assert ckpt["infos"].pop("obs_lateral") is True
   torch.save(ckpt, sub0)
-  with pytest.raises(ValueError, match="does not observe the base's lateral position y and the env observes"):
+  with pytest.raises(ValueError, match=r"does not observe the map's lateral structure \(the base's y, the free half-width ahead\) and the env observes it"):
     load_primitive(str(sub0), make_env(with_joint_angles(narrow, "sincos"), 2, device="cpu"), 0)
 
 

@@ -56,17 +56,17 @@ def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: 
   obs = env.get_observations()
   state = obs["state"]
   quat, lin, ang, y = state[:, 1:5], state[:, 5:8], state[:, 8:11], state[:, -1]
-  offsets = env._obs_offsets
-  width = obs["task"][:, 3 * offsets.numel():]  # the free half-width at each sample
-  walled = width < env.task.obs.clip - 1e-3  # the open value is the map's half-width, clipped
+  o, offsets = env.task.obs, env._obs_offsets
+  width = obs["task"][:, 3 * o.count:]  # the free half-width at each sample
+  walled = width < o.clip - 1e-3  # the open value is the map's half-width, clipped
   ahead = walled & (offsets[None, :] > 0)
   d = torch.where(ahead, offsets[None, :].expand_as(width), torch.full_like(width, math.inf)).amin(1)
-  inside = walled[:, int((offsets <= 0).sum()) - 1]  # at the base's own sample
+  inside = walled[:, int(math.floor(o.behind / o.spacing + 1e-6))]  # at the base's own sample (offset <= 0, last)
   approach = torch.isfinite(d) & ~inside
   target = torch.where(approach, (v_mouth + k_d * d).clamp(max=v_max), torch.full_like(d, v_max))
   share = torch.where(torch.isfinite(d), ((d - d_straight) / d_full).clamp(0.0, 1.0), torch.ones_like(d))
   limit = torch.where(inside, torch.full_like(d, lane_heading), max_heading * share)
-  heading = torch.maximum(torch.minimum(-torch.atan(k_y * y), limit), -limit)
+  heading = torch.clamp(-torch.atan(k_y * y), -limit, limit)
   turn = (k_yaw * (quat_yaw(quat) - heading) + k_rate * ang[:, 2]).clamp(-max_turn, max_turn)
   u = (kv * (target - lin[:, 0])).clamp(-1.0, 1.0) * (1.0 - turn.abs())
   act = torch.zeros(env.num_envs, len(names), device=env.sim.torch_device)
@@ -78,21 +78,23 @@ def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: 
 
 def run(subtask: int, seconds: float, num_envs: int = 8, device: str = "cpu", seed: int = 0, **kw) -> dict:
   """drive_centred from the sub-task's own start (0: the car at the map's start; 1: the folded car
-  3 m before the lane), in its expert configuration, for `seconds`: where each world is at the end
-  (x, y, yaw), and whether its episode ended (a crash; the world then restarts)."""
+  3-20 m before the lane, up to 3 m off its line), in its expert configuration, for `seconds`:
+  where each world is at the end (x, y, yaw), its y where it first came within 2 m of the lane,
+  and whether its episode ended (a crash; the world then restarts)."""
   env = make_env(TASK, num_envs, device=device, seed=seed, subtask=subtask)
   env.set_expert_configuration(subtask)
   ended = torch.zeros(num_envs, dtype=torch.bool, device=env.sim.torch_device)
   y_at_mouth = torch.full((num_envs,), math.nan, device=env.sim.torch_device)
+  near = env.task.map.segment_starts()[1][0] - 2.0  # 2 m before the lane's mouth
   for k in range(int(round(seconds / env.dt))):
     _, _, dones, extras = env.step(drive_centred(env, k, **kw))
     ended |= dones.bool() & ~extras["time_outs"]
     q = env.sim.qpos
-    first = (q[:, 0] > 3.0) & torch.isnan(y_at_mouth)  # 2 m before the lane's mouth (x 5)
+    first = (q[:, 0] > near) & torch.isnan(y_at_mouth)
     y_at_mouth = torch.where(first, q[:, 1], y_at_mouth)
   q = env.sim.qpos
   return {"x": q[:, 0].tolist(), "y": q[:, 1].tolist(), "yaw": quat_yaw(q[:, 3:7]).tolist(),
-          "y_at_x3": y_at_mouth.tolist(), "ended": ended.tolist()}
+          "y_near_lane": y_at_mouth.tolist(), "ended": ended.tolist()}
 
 
 def main(argv=None):

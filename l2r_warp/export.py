@@ -171,7 +171,7 @@ def export_hierarchy(sched_env, scheduler_policy, out_dir: str) -> dict:
     "control_inputs": {"state": int(obs["state"].shape[-1]), "task": int(obs["task"].shape[-1]),
                        "design": int(obs["design"].shape[-1])},
     "joint_angles": e.obs_joint_angles,  # the state's hinges without limits: "raw", "sincos" or "omit" (primitive.json)
-    "lateral": e.obs_lateral,  # the state ends with the base's lateral position y
+    "lateral": e.obs_lateral,  # the state ends with the base's y, the profile with the free half-width
     "x_map_start": e.x_map_start,
     "L_map": e.L_map,
     "control_dt": e.dt,

@@ -295,8 +295,7 @@ def test_the_profile_shows_the_walls_where_the_rays_meet_them():
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     K = task.obs.count
-    lane = {"car-leg-narrow": 1, "wheel-leg": 1}[task_id]  # the lane, the tunnel
-    x_seg = task.map.segment_starts()[lane][0]
+    x_seg = task.map.segment_starts()[1][0]  # segment 1: the lane, the tunnel
     o = task.obs  # half the samples before the walls, half between them, each half a spacing off their start
     x0 = x_seg - (K // 2) * o.spacing + o.behind + o.spacing / 2
     q = env.sim.qpos.clone()

@@ -4,7 +4,8 @@ controller that a primitive's warm start can clone (--init-controller).
 `drive_centred`: wheel commands for the car and for the folded car (both drive on their four
 wheels, the steering locked straight). It holds a forward speed target at full power and steers
 by skid (left against right wheels) towards the lane's centre line y = 0: a heading target of
--atan(k_y y), at most max_heading, tracked with a proportional-derivative loop on the yaw. It
+-atan(y / reach), at most max_heading, tracked with a proportional-derivative loop on the yaw,
+slowing while the heading is off (skidding wheels hardly turn the car at speed). It
 reads only what the policy observes (the base's orientation and velocities, and y, which the
 narrow task's state observes: ObsParams.lateral), so a clone can reproduce it.
 
@@ -36,15 +37,20 @@ LEGS = ("fl", "fr", "rl", "rr")
 def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: float = 0.5, k_d: float = 0.3,
                   kv: float = 0.5, k_y: float = 1.0, max_heading: float = 0.6, d_straight: float = 1.5,
                   d_full: float = 8.0, lane_heading: float = 0.02, k_yaw: float = 3.0, k_rate: float = 0.3,
-                  max_turn: float = 0.3) -> torch.Tensor:
+                  max_turn: float = 0.3, v_turn: float = 3.0, err_full: float = 0.3, tau: float = 0.8) -> torch.Tensor:
   """Wheel commands in [-1, 1] (every other actuator 0: locked).
 
   Speed target: v_max, except while a lane lies ahead (the profile's half-width row below its
   open value within sight, the base not yet in it), where it is v_mouth + k_d d for the lane d
   metres ahead: the car enters slowly enough to steer in, and speeds up once inside.
+  The target also falls towards v_turn as the heading error grows to err_full: four skidding
+  wheels hardly turn the car at speed (from 8 m/s it held its heading for seconds and met the
+  wall beside the mouth), and slowly they turn it within a second.
   u = kv (target - v_forward), clipped, scaled down by the turn's share.
 
-  Heading target: -atan(k_y y) (y > 0, left of the line: head right) within a limit: max_heading
+  Heading target: -atan(y / reach) (y > 0, left of the line: head right), reach = max(1 / k_y,
+  tau v_forward): a fast car aims further along the line, so it does not overshoot it while its
+  heading catches up; within a limit: max_heading
   with no lane in sight or one more than d_straight + d_full ahead, shrinking linearly to 0 at
   d_straight (the folded car enters within ~4 deg of straight, so the lateral correction must be
   done before), and lane_heading inside. Turn: k_yaw (yaw - target) + k_rate yaw rate, within
@@ -66,8 +72,11 @@ def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: 
   target = torch.where(approach, (v_mouth + k_d * d).clamp(max=v_max), torch.full_like(d, v_max))
   share = torch.where(torch.isfinite(d), ((d - d_straight) / d_full).clamp(0.0, 1.0), torch.ones_like(d))
   limit = torch.where(inside, torch.full_like(d, lane_heading), max_heading * share)
-  heading = torch.clamp(-torch.atan(k_y * y), -limit, limit)
-  turn = (k_yaw * (quat_yaw(quat) - heading) + k_rate * ang[:, 2]).clamp(-max_turn, max_turn)
+  reach = torch.clamp(tau * lin[:, 0].abs(), min=1.0 / k_y)
+  heading = torch.clamp(-torch.atan(y / reach), -limit, limit)
+  error = quat_yaw(quat) - heading
+  target = torch.minimum(target, v_turn + (v_max - v_turn) * (1.0 - error.abs() / err_full).clamp(0.0, 1.0))
+  turn = (k_yaw * error + k_rate * ang[:, 2]).clamp(-max_turn, max_turn)
   u = (kv * (target - lin[:, 0])).clamp(-1.0, 1.0) * (1.0 - turn.abs())
   act = torch.zeros(env.num_envs, len(names), device=env.sim.torch_device)
   for leg in LEGS:
@@ -78,7 +87,7 @@ def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: 
 
 def run(subtask: int, seconds: float, num_envs: int = 8, device: str = "cpu", seed: int = 0, **kw) -> dict:
   """drive_centred from the sub-task's own start (0: the car at the map's start; 1: the folded car
-  3-20 m before the lane, up to 3 m off its line), in its expert configuration, for `seconds`:
+  3-40 m before the lane, up to 6 m off its line), in its expert configuration, for `seconds`:
   where each world is at the end (x, y, yaw), its y where it first came within 2 m of the lane,
   and whether its episode ended (a crash; the world then restarts)."""
   env = make_env(TASK, num_envs, device=device, seed=seed, subtask=subtask)

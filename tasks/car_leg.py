@@ -119,11 +119,12 @@ NARROW = TaskSpec(
   id="car-leg-narrow",
   robot=robot(limb_range=80.0, steer_axis=(1.0, 0.0, 0.0), power=500.0),
   map=Map([Plane(100.0), NarrowLane(100.0, 1.2, wall_height=2.0)], x_start=-95.0, x_end=800.0),
-  # the lane's episodes start up to 20 m before it (x -15 to 2) and up to 3 m off its centre line:
-  # a scheduler that folds early hands over there, and the car does not hold the line.
-  # examples/car_leg_narrow_scripted.py:drive_centred gets 12 of 12 such starts in (CPU, session 35)
-  subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0, start_spread=17.0,
-                                                      start_y=3.0)],
+  # the lane's episodes start up to 40 m before it (x -35 to 2) and up to 6 m off its centre line:
+  # a scheduler that folds early hands over there, and the car does not hold the line (the rule at
+  # a 40-m lookahead folds at x -36). examples/car_leg_narrow_scripted.py:drive_centred gets in from
+  # 30-45 m back and 4-7 m off (tests/test_tasks.py); from near the mouth and far off, no car can
+  subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0, start_spread=37.0,
+                                                      start_y=6.0)],
   horizon=20.0,
   sim=SIM,
   # the wheels' angles stay out of the state, as on the stairs: by the lane (195 m from the map's

@@ -321,15 +321,15 @@ def test_the_profile_shows_the_walls_where_the_rays_meet_them():
 
 
 def test_the_lane_primitive_starts_spread_back_and_sideways():
-  """car-leg-narrow's lane sub-task (SubTask start_spread 17, start_y 3): its primitive's episodes
-  start between x -15 and 2 (3 to 20 m before the lane), within 3 m of the centre line, both
+  """car-leg-narrow's lane sub-task (SubTask start_spread 37, start_y 6): its primitive's episodes
+  start between x -35 and 2 (3 to 40 m before the lane), within 6 m of the centre line, both
   spread; a hierarchy's start on the centre line at the map's start. A negative start_y is
   refused by name."""
   task = get_task("car-leg-narrow")
   q = make_env(task, 32, device="cpu", seed=0, subtask=1).sim.qpos
   x, y = q[:, 0], q[:, 1]
-  assert ((x >= -15.0 - 1e-5) & (x <= 2.0 + 1e-5)).all() and x.max() - x.min() > 8.0, x
-  assert (y.abs() <= 3.0 + 1e-5).all() and y.max() - y.min() > 3.0, y
+  assert ((x >= -35.0 - 1e-5) & (x <= 2.0 + 1e-5)).all() and x.max() - x.min() > 18.0, x
+  assert (y.abs() <= 6.0 + 1e-5).all() and y.max() - y.min() > 6.0, y
   q = make_env(task, 4, device="cpu", seed=0).sim.qpos
   assert torch.equal(q[:, 1], torch.zeros(4)) and torch.allclose(q[:, 0], torch.full((4,), task.map.x_start)), q[:, :2]
   with pytest.raises(ValueError, match="sub-task lane start_y must be >= 0 m, got -1.0"):
@@ -368,6 +368,35 @@ def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
   assert not ended[:8].any(), ended
   assert (x[:8] > lane + 10.0).all() and (y[:8].abs() < 0.05).all() and (vx[:8] > 7.0).all(), (x, y, vx)
   assert ((x[8:] > lane + 2.0) & ~ended[8:]).sum().item() <= 2, (x[8:], ended[8:])
+
+
+def test_the_lane_driver_turns_in_from_far_back_by_slowing_for_the_turn():
+  """drive_centred from where a scheduler that folds early hands over: 8 folded cars at rest,
+  heading straight, 30-45 m before the lane and 4-7 m off its line, for 14 s. Four skidding wheels
+  hardly turn the car at 8 m/s, so the driver slows towards 3 m/s while its heading is off by up
+  to 0.3 rad, and aims 0.8 s of travel along the line. Every one is then past x_lane + 5 and none
+  ended. The same starts without either (v_turn 8, tau 0: the driver of session 35) overshoot or
+  keep their heading and meet the wall beside the mouth: at most 2 get in without ending (none
+  did when this was written; they flip climbing the wall's face)."""
+  from car_leg_narrow_scripted import drive_centred
+
+  env = make_env(without_start_spreads(get_task("car-leg-narrow"), 1), 16, device="cpu", seed=0, subtask=1)
+  env.set_expert_configuration(1)
+  lane = env.task.map.segment_starts()[1][0]
+  q = env.sim.qpos.clone()
+  q[:, 0] = lane - torch.tensor([30.0, 35.0, 40.0, 45.0]).repeat_interleave(2).repeat(2)
+  q[:, 1] = torch.tensor([4.0, -7.0, -4.0, 7.0, 7.0, -4.0, -7.0, 4.0]).repeat(2)
+  q[:, 3:7] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+  env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel), validate=False)
+  before = torch.arange(16) >= 8
+  v_turn, tau = torch.where(before, 8.0, 3.0), torch.where(before, 0.0, 0.8)
+  ended = torch.zeros(16, dtype=torch.bool)
+  for k in range(int(round(14.0 / env.dt))):
+    _, _, dones, _ = env.step(drive_centred(env, k, v_turn=v_turn, tau=tau))
+    ended |= dones.bool()
+  inside = (env.sim.qpos[:, 0] > lane + 5.0) & ~ended
+  assert inside[:8].all(), (env.sim.qpos[:8, :2], ended[:8])
+  assert inside[8:].sum().item() <= 2, (env.sim.qpos[8:, :2], ended[8:])
 
 
 def test_leaving_the_narrow_map_ends_the_episode_and_touching_a_wall_does_not():

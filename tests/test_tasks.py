@@ -399,6 +399,30 @@ def test_the_lane_driver_turns_in_from_far_back_by_slowing_for_the_turn():
   assert inside[8:].sum().item() <= 2, (env.sim.qpos[8:, :2], ended[8:])
 
 
+def test_the_lane_driver_from_the_maps_start_keeps_its_speed_once_on_the_line():
+  """drive_centred in the folded car from car-leg-narrow's start (100 m of plane before the lane,
+  on the line, heading straight), 19.2 s of the 20-s horizon. The slow approach (0.5 m/s + 0.3 m/s
+  per metre) takes ~7 s from 20 m, so a car that keeps it all the way is at most 8 m into the lane
+  by then (5.9 m when this was written). Once on the line within 2 cm and 0.01 rad the driver
+  approaches at 7 m/s instead (v_aligned): every one of 4 worlds is then past x_lane + 15 (21-47 m
+  in), and none ended. Full throttle takes either configuration to 20 m/s within 7 s on the plane
+  (RESULTS.md, session 36): the lane's primitive needs no car before it."""
+  from car_leg_narrow_scripted import drive_centred
+
+  env = make_env("car-leg-narrow", 8, device="cpu", seed=0)
+  env.set_expert_configuration(1)
+  env.reset()
+  lane = env.task.map.segment_starts()[1][0]
+  v_aligned = torch.where(torch.arange(8) >= 4, 0.0, 7.0)
+  ended = torch.zeros(8, dtype=torch.bool)
+  for k in range(int(round(19.2 / env.dt))):
+    _, _, dones, _ = env.step(drive_centred(env, k, v_aligned=v_aligned))
+    ended |= dones.bool()
+  x = env.sim.qpos[:, 0] - lane
+  assert not ended.any(), ended
+  assert (x[:4] > 15.0).all() and (x[4:] < 8.0).all(), x
+
+
 def test_leaving_the_narrow_map_ends_the_episode_and_touching_a_wall_does_not():
   """car-leg-narrow, three worlds of the car at rest for one control step: at y 19.5 (inside the
   map's 20-m half-width) and against the lane's wall face (y 3, the front tyres' leading edge

@@ -37,8 +37,8 @@ LEGS = ("fl", "fr", "rl", "rr")
 def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: float = 0.5, k_d: float = 0.3,
                   kv: float = 0.5, k_y: float = 1.0, max_heading: float = 0.6, d_straight: float = 1.5,
                   d_full: float = 8.0, lane_heading: float = 0.02, k_yaw: float = 3.0, k_rate: float = 0.3,
-                  max_turn: float = 0.3, v_turn: float = 3.0, err_full: float = 0.3, tau: float = 0.8, v_aligned: float = 7.0, y_tol: float = 0.02,
-                  yaw_tol: float = 0.01) -> torch.Tensor:
+                  max_turn: float = 0.3, v_turn: float = 3.0, err_full: float = 0.3, tau: float = 0.8,
+                  v_aligned: float = 7.0, y_tol: float = 0.02, yaw_tol: float = 0.01) -> torch.Tensor:
   """Wheel commands in [-1, 1] (every other actuator 0: locked).
 
   Speed target: v_max, except while a lane lies ahead (the profile's half-width row below its
@@ -77,8 +77,9 @@ def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: 
   limit = torch.where(inside, torch.full_like(d, lane_heading), max_heading * share)
   reach = torch.clamp(tau * lin[:, 0].abs(), min=1.0 / k_y)
   heading = torch.clamp(-torch.atan(y / reach), -limit, limit)
-  error = quat_yaw(quat) - heading
-  aligned = approach & (y.abs() < y_tol) & (quat_yaw(quat).abs() < yaw_tol)
+  yaw = quat_yaw(quat)
+  error = yaw - heading
+  aligned = approach & (y.abs() < y_tol) & (yaw.abs() < yaw_tol)
   target = torch.where(aligned, target.clamp(min=v_aligned), target)
   target = torch.minimum(target, v_turn + (v_max - v_turn) * (1.0 - error.abs() / err_full).clamp(0.0, 1.0))
   turn = (k_yaw * error + k_rate * ang[:, 2]).clamp(-max_turn, max_turn)

@@ -122,7 +122,7 @@ NARROW = TaskSpec(
   # the lane's episodes start up to 40 m before it (x -35 to 2) and up to 6 m off its centre line:
   # a scheduler that folds early hands over there, and the car does not hold the line (the rule at
   # a 40-m lookahead folds at x -36). examples/car_leg_narrow_scripted.py:drive_centred gets in from
-  # 30-45 m back and 4-7 m off (tests/test_tasks.py); from near the mouth and far off, no car can
+  # 30-45 m back and 4-7 m off (tests/test_tasks.py); from near the mouth and far off no car gets in
   subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0, start_spread=37.0,
                                                       start_y=6.0)],
   horizon=20.0,

@@ -336,6 +336,18 @@ def test_the_lane_primitive_starts_spread_back_and_sideways():
     dataclasses.replace(task, subtasks=[task.subtasks[0], dataclasses.replace(task.subtasks[1], start_y=-1.0)])
 
 
+def _drive_centred(env, seconds: float, **kw) -> torch.Tensor:
+  """Steps `env` for `seconds` under examples/car_leg_narrow_scripted.py:drive_centred(**kw);
+  returns which worlds' episodes ended (bool [N])."""
+  from car_leg_narrow_scripted import drive_centred
+
+  ended = torch.zeros(env.num_envs, dtype=torch.bool)
+  for k in range(int(round(seconds / env.dt))):
+    _, _, dones, _ = env.step(drive_centred(env, k, **kw))
+    ended |= dones.bool()
+  return ended
+
+
 def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
   """car-leg-narrow's folded car (1.11 m wide in the 1.2-m lane) from its sub-task's own start,
   at rest 3 m before the lane with a heading within 18 deg, for 5 s under
@@ -346,12 +358,8 @@ def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
   inside speed all the way (v_mouth 8, k_d 0; the lane not used) mostly stay against the wall
   beside the mouth, as session 35's trained folded car did: at most 2 get in (none did when
   this was written)."""
-  from car_leg_narrow_scripted import drive_centred
-
-  task = get_task("car-leg-narrow")  # the lane's own start without its spread back and sideways
-  subs = list(task.subtasks)
-  subs[1] = dataclasses.replace(subs[1], start_spread=0.0, start_y=0.0)
-  env = make_env(dataclasses.replace(task, subtasks=subs), 16, device="cpu", seed=0, subtask=1)
+  # the lane's own start without its spread back and sideways
+  env = make_env(without_start_spreads(get_task("car-leg-narrow"), 1), 16, device="cpu", seed=0, subtask=1)
   env.set_expert_configuration(1)
   q = env.sim.qpos.clone()
   q[8:] = q[:8]  # worlds 8-15 start as 0-7 do
@@ -359,10 +367,7 @@ def test_a_driver_that_sees_the_walls_ahead_enters_the_narrow_lane():
   blind = torch.arange(16) >= 8
   v_mouth = torch.where(blind, 8.0, 0.5)
   k_d = torch.where(blind, 0.0, 0.3)
-  ended = torch.zeros(16, dtype=torch.bool)
-  for k in range(int(round(5.0 / env.dt))):
-    _, _, dones, _ = env.step(drive_centred(env, k, v_mouth=v_mouth, k_d=k_d))
-    ended |= dones.bool()
+  ended = _drive_centred(env, 5.0, v_mouth=v_mouth, k_d=k_d)
   x, y, vx = env.sim.qpos[:, 0], env.sim.qpos[:, 1], env.sim.qvel[:, 0]
   lane = env.task.map.segment_starts()[1][0]
   assert not ended[:8].any(), ended
@@ -378,8 +383,6 @@ def test_the_lane_driver_turns_in_from_far_back_by_slowing_for_the_turn():
   ended. The same starts without either (v_turn 8, tau 0: the driver of session 35) overshoot or
   keep their heading and meet the wall beside the mouth: at most 2 get in without ending (none
   did when this was written; they flip climbing the wall's face)."""
-  from car_leg_narrow_scripted import drive_centred
-
   env = make_env(without_start_spreads(get_task("car-leg-narrow"), 1), 16, device="cpu", seed=0, subtask=1)
   env.set_expert_configuration(1)
   lane = env.task.map.segment_starts()[1][0]
@@ -390,10 +393,7 @@ def test_the_lane_driver_turns_in_from_far_back_by_slowing_for_the_turn():
   env.sim.reset(qpos=q, qvel=torch.zeros_like(env.sim.qvel), validate=False)
   before = torch.arange(16) >= 8
   v_turn, tau = torch.where(before, 8.0, 3.0), torch.where(before, 0.0, 0.8)
-  ended = torch.zeros(16, dtype=torch.bool)
-  for k in range(int(round(14.0 / env.dt))):
-    _, _, dones, _ = env.step(drive_centred(env, k, v_turn=v_turn, tau=tau))
-    ended |= dones.bool()
+  ended = _drive_centred(env, 14.0, v_turn=v_turn, tau=tau)
   inside = (env.sim.qpos[:, 0] > lane + 5.0) & ~ended
   assert inside[:8].all(), (env.sim.qpos[:8, :2], ended[:8])
   assert inside[8:].sum().item() <= 2, (env.sim.qpos[8:, :2], ended[8:])
@@ -405,19 +405,13 @@ def test_the_lane_driver_from_the_maps_start_keeps_its_speed_once_on_the_line():
   per metre) takes ~7 s from 20 m, so a car that keeps it all the way is at most 8 m into the lane
   by then (5.9 m when this was written). Once on the line within 2 cm and 0.01 rad the driver
   approaches at 7 m/s instead (v_aligned): every one of 4 worlds is then past x_lane + 15 (21-47 m
-  in), and none ended. Full throttle takes either configuration to 20 m/s within 7 s on the plane
-  (RESULTS.md, session 36): the lane's primitive needs no car before it."""
-  from car_leg_narrow_scripted import drive_centred
-
+  in), and none ended."""
   env = make_env("car-leg-narrow", 8, device="cpu", seed=0)
   env.set_expert_configuration(1)
   env.reset()
   lane = env.task.map.segment_starts()[1][0]
   v_aligned = torch.where(torch.arange(8) >= 4, 0.0, 7.0)
-  ended = torch.zeros(8, dtype=torch.bool)
-  for k in range(int(round(19.2 / env.dt))):
-    _, _, dones, _ = env.step(drive_centred(env, k, v_aligned=v_aligned))
-    ended |= dones.bool()
+  ended = _drive_centred(env, 19.2, v_aligned=v_aligned)
   x = env.sim.qpos[:, 0] - lane
   assert not ended.any(), ended
   assert (x[:4] > 15.0).all() and (x[4:] < 8.0).all(), x

@@ -180,6 +180,7 @@ class ReconfigEnv(VecEnv):
     self._last_z = torch.zeros(N, device=dev)
     self._target_yaw = torch.zeros(N, device=dev)
     self.nonfinite_resets = torch.zeros((), dtype=torch.long, device=dev)
+    self._restart = None  # set_restart_configuration's (mask, angles, servo), each [N, ...]
     self.last_episode_S = torch.zeros(N, device=dev)  # S of each world's last finished episode
     if task.start_pose == "configured":
       # how far the robot's lowest point is above the ground in the model's own start pose (every
@@ -363,6 +364,11 @@ class ReconfigEnv(VecEnv):
     self._last_x.copy_(torch.where(m, qpos[:, 0], self._last_x))
     self._target_yaw.masked_fill_(m, 0.0)
     self.episode_length_buf.masked_fill_(m, 0)
+    if self._restart is not None:  # into the restart configuration before _place stands them in it
+      rmask, rangles, rservo = self._restart
+      self.sim.set_configuration(rmask, rangles, validate=False, env_mask=m)
+      if rservo is not None:
+        self.sim.set_servo(rservo, env_mask=m)
     self._place(m)
     if forward:
       self.sim.forward()
@@ -406,6 +412,47 @@ class ReconfigEnv(VecEnv):
     world's derived quantities (sim.xpos, contacts) follow at its next step, or sim.forward()."""
     self.sim.set_configuration(mask, angles, env_ids, validate=validate, env_mask=env_mask)
     self._place(self._started(env_ids, env_mask))
+
+  def set_restart_configuration(self, mask=None, angles=None, servo=None):
+    """The configuration every world restarts in from now on, when a reset (step()'s end of an
+    episode, reset(), reset_seeded()) restarts it: `mask` [J] bool and `angles` [J] in `lockable`
+    order, and optionally `servo` [nu, 3] (Simulator.set_servo). It is locked before the world is
+    placed (_place), so the observation step() returns already holds the restarted world in it,
+    standing in it, with any joint it leaves unlocked at its start angle (not where the ended
+    episode's configuration had locked it), and any transition in flight cancelled. No mask (the
+    default): a restarted world keeps the configuration it ended in (primitive training, where it
+    never changes). No host synchronisation at the resets."""
+    if mask is None:
+      if angles is not None or servo is not None:
+        raise ValueError("set_restart_configuration: angles and servo need a mask")
+      self._restart = None
+      return
+    sim, N, J = self.sim, self.num_envs, self.sim.num_locks
+    mask = torch.as_tensor(mask, device=sim.torch_device).reshape(-1).bool()
+    angles = torch.as_tensor(angles, device=sim.torch_device, dtype=torch.float32).reshape(-1)
+    if mask.numel() != J or angles.numel() != J:
+      raise ValueError(f"set_restart_configuration: mask and angles must have {J} entries (lockable joints "
+                       f"{sim.lockable}), got {mask.numel()} and {angles.numel()}")
+    if not bool(torch.isfinite(angles).all()):
+      raise ValueError(f"set_restart_configuration: angles must be finite, got {angles.tolist()}")
+    if servo is not None:
+      servo = torch.as_tensor(servo, device=sim.torch_device, dtype=torch.float32)
+      if tuple(servo.shape) != (sim.nu, 3):
+        raise ValueError(f"set_restart_configuration: servo must have shape ({sim.nu}, 3), got {tuple(servo.shape)}")
+      servo = servo.expand(N, -1, -1)
+    self._restart = (mask.expand(N, -1), angles.expand(N, -1), servo)
+
+  @property
+  def restart_configuration(self):
+    """What set_restart_configuration set: (mask, angles, servo) per world, or None; assigning
+    such a value back restores it (onnx_runner does, after its rollout)."""
+    return self._restart
+
+  @restart_configuration.setter
+  def restart_configuration(self, value) -> None:
+    if value is not None and (len(value) != 3 or tuple(value[0].shape) != (self.num_envs, self.sim.num_locks)):
+      raise ValueError("restart_configuration: None or a value read from restart_configuration")
+    self._restart = value
 
   def start_transition(self, mask, angles, env_ids=None, validate: bool = True, env_mask=None):
     self.sim.start_transition(mask, angles, env_ids, validate=validate, env_mask=env_mask)

@@ -53,9 +53,23 @@ class OnnxHierarchy:
     require_joint_angles(env, self.meta.get("joint_angles", "raw"), "the hierarchy")  # older hierarchy.json: raw
     require_lateral(env, self.meta.get("lateral", False), "the hierarchy")
     n = env.num_envs
-    current = np.full(n, self.meta["initial"], dtype=np.int64)
+    init = int(self.meta["initial"])
+    current = np.full(n, init, dtype=np.int64)
     env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]))
     env.sim.set_servo(torch.from_numpy(self.servos[current]))
+    # a world that ends restarts in the initial configuration, as under SchedulerEnv: the env
+    # stands it there before the observation step() returns
+    restart = env.restart_configuration
+    env.set_restart_configuration(torch.from_numpy(self.masks[init]), torch.from_numpy(self.angles[init]),
+                                  torch.from_numpy(self.servos[init]))
+    try:
+      return self._rollout(env, steps, record, current)
+    finally:
+      env.restart_configuration = restart
+
+  def _rollout(self, env, steps: int, record, current: np.ndarray):
+    import torch
+
     obs = {k: v.cpu().numpy() for k, v in env.get_observations().items()}
     choices = []
     for t in range(steps):
@@ -74,12 +88,5 @@ class OnnxHierarchy:
       obs = {k: v.cpu().numpy() for k, v in o.items()}
       if record is not None:
         record.append(env.sim.qpos.cpu().numpy().copy())
-      done = dones.cpu().numpy().astype(bool)
-      if done.any():  # a world that ended restarts in the initial configuration, like SchedulerEnv
-        current = np.where(done, self.meta["initial"], current)
-        env.set_configuration(torch.from_numpy(self.masks[current]), torch.from_numpy(self.angles[current]),
-                              validate=False, env_mask=torch.from_numpy(done).to(env.sim.torch_device))
-        env.sim.set_servo(torch.from_numpy(self.servos[current]), env_mask=torch.from_numpy(done))
-        # it now stands in that configuration (ReconfigEnv._place): its state as well as its design
-        obs = {k: v.cpu().numpy() for k, v in env.get_observations().items()}
+      current = np.where(dones.cpu().numpy().astype(bool), self.meta["initial"], current)
     return np.array(choices), env.sim.qpos.cpu().numpy()

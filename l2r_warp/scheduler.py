@@ -264,16 +264,30 @@ class SchedulerEnv(VecEnv):
     self.angles = torch.stack([p.angles for p in primitives])
     # each primitive's sub-task: its servos (what its actions mean) go with its configuration
     self.subtasks = torch.tensor([p.subtask for p in primitives], device=dev)  # [K]
-    if not 0 <= initial < self.K:
-      raise ValueError(f"initial configuration must be in [0, {self.K}), got {initial}")
-    self.initial = int(initial)
     self.current = torch.empty(self.num_envs, dtype=torch.long, device=dev)  # these four: set by _begin
     self.switches = torch.empty(self.num_envs, dtype=torch.long, device=dev)
     # switches of each world's last finished episode (the training log's /switches; 0 until one ends)
     self.last_episode_switches = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
     self.last_switch_x = torch.empty(self.num_envs, device=dev)
+    self.initial = initial  # checked; the env's restart configuration follows it
     self.observer = None  # optional callable(dones) after every control step (evaluate.py --video)
     self._begin()
+
+  @property
+  def initial(self) -> int:
+    """The configuration every episode starts in (an index into the primitives)."""
+    return self._initial
+
+  @initial.setter
+  def initial(self, k: int) -> None:
+    if not 0 <= int(k) < self.K:
+      raise ValueError(f"initial configuration must be in [0, {self.K}), got {k}")
+    self._initial = int(k)
+    # every reset of the env (an episode's end inside step(), reset_seeded) restarts a world in it,
+    # with its primitive's servos
+    e = self.env
+    e.set_restart_configuration(self.masks[k] > 0.5, self.angles[k],
+                                e.servo_of(int(self.subtasks[k])) if e.has_servo else None)
 
   def _begin(self) -> None:
     """Every world in the initial configuration with no switch made, on the env's current states."""
@@ -329,14 +343,11 @@ class SchedulerEnv(VecEnv):
     for _ in range(self.interval):
       act = self._controls(self._obs)
       self._obs, rew, dones, extras = e.step(act)
-      # a world that ended restarts at the map's start in the initial configuration at once
-      # (its initial primitive drives the rest of this interval; the next decision is its first)
+      # a world that ended has restarted at the map's start, standing in the initial configuration
+      # (the env's restart configuration, so self._obs already shows it there): its initial
+      # primitive drives the rest of this interval, and the next decision is its first
       d = dones.bool()
       self.current = torch.where(d, torch.full_like(self.current, self.initial), self.current)
-      e.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=d)
-      e.set_servo(self.subtasks[self.current], env_mask=d)
-      # the restarted worlds now stand in the initial configuration (ReconfigEnv._place)
-      self._obs = e.get_observations()
       if self.observer is not None:
         self.observer(dones)
       alive = ~done_any

@@ -36,17 +36,19 @@ def test_categorical_distribution_matches_torch():
     CategoricalDistribution(3, num_choices=4)
 
 
-def _sched(interval=3, penalty=1000.0):
+def _sched(interval=3, penalty=1000.0, configs=None):
+  """A scheduler over two untrained primitives of car-leg-narrow: its sub-tasks' expert
+  configurations (the car, the folded car), or `configs`, two Configurations."""
   env = make_env("car-leg-narrow", 2, device="cpu")
   obs = env.get_observations()
   sim = env.sim
   prims = []
-  for k, cfg in enumerate(["plane", "lane"]):
+  for k in range(2):
     torch.manual_seed(k)
     actor = ControlActor(obs, {"actor": ["state", "task", "design"]}, "actor", env.num_actions,
                          act_joint=sim.act_lock.tolist(), num_locks=sim.num_locks, hidden_dims=[16],
                          distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
-    mask, angles = env.configuration_tensors(env.task.subtasks[k].expert)
+    mask, angles = env.configuration_tensors(configs[k] if configs else env.task.subtasks[k].expert)
     prims.append(Primitive(actor, mask.float(), angles, k, f"fake{k}"))
   return SchedulerEnv(env, prims, interval=interval, switch_penalty=penalty)
 
@@ -117,6 +119,51 @@ def test_a_world_that_ends_mid_interval_restarts_in_the_initial_configuration():
     want = s.angles[0] if k >= 1 else s.angles[1]
     assert torch.allclose(angle, want, atol=1e-5) and torch.allclose(design, angle) and current == (0 if k else 1)
     assert torch.allclose(other, s.angles[0], atol=1e-5)
+
+
+def test_a_restarted_world_does_not_keep_the_ended_episodes_locks():
+  """The initial configuration locks only the steering; world 0 ends its episode in the folded
+  car (roll -75 deg, knee +75 deg locked). It restarts at the map's start (no joint spread there)
+  with every leg joint at its start angle, qpos0 (before session 37 the restart placed it in the
+  folded car first, and the legs stayed folded though nothing locked them), and the observation
+  the scheduler acts on is the restarted world's own."""
+  from tasks.car_leg import FOLDED, WALKER
+
+  s = _sched(interval=1, penalty=1.0, configs=(WALKER, FOLDED))
+  e = s.env
+  # the rolls and knees: free in the initial configuration, locked at +-75 deg in the folded car
+  free = ~s.masks[0].bool() & s.masks[1].bool() & (s.angles[1].abs() > 1.0)
+  assert free.sum() == 8
+  # world 0 locked in the folded car at once (a transition under the robot's weight may not
+  # converge), then stepped until the locks have pulled its legs there
+  s.step(torch.zeros(2, 1))
+  e.sim.set_configuration(s.masks[1:2] > 0.5, s.angles[1:2], env_ids=[0])
+  s.current[0] = 1
+  for _ in range(25):
+    s.step(torch.tensor([[1.0], [0.0]]))
+  q0 = e._qpos0[e._lock_qadr]
+  # world 0 is in the folded car, its rolls and knees well away from their start angles
+  assert torch.equal(e.sim.lock_mask[0, :e.sim.num_locks], s.masks[1])
+  assert ((e.sim.qpos[0, e._lock_qadr] - q0)[free].abs() > 0.8).all()
+  e.episode_length_buf[0] = e.max_episode_length - 1
+  obs, _, dones, _ = s.step(torch.tensor([[1.0], [0.0]]))
+  assert dones.tolist() == [1, 0] and s.current.tolist() == [0, 0]
+  q_lock = e.sim.qpos[:, e._lock_qadr]
+  assert torch.allclose(q_lock[0, free], q0[free], atol=1e-6), (q_lock[0, free], q0[free])
+  assert torch.equal(e.sim.lock_mask[0, :e.sim.num_locks], s.masks[0]) and not bool(e.sim.transition_active[0])
+  # what the scheduler acts on is the restarted world's own observation, not a stale one
+  assert torch.equal(s._obs["state"], e.get_observations()["state"])
+  assert torch.equal(obs["policy"], s.get_observations()["policy"])
+  J = e.sim.num_locks
+  with pytest.raises(ValueError, match=f"must have {J} entries"):
+    e.set_restart_configuration(torch.ones(J - 1, dtype=torch.bool), torch.zeros(J - 1))
+  with pytest.raises(ValueError, match="angles must be finite"):
+    e.set_restart_configuration(torch.ones(J, dtype=torch.bool), torch.full((J,), float("nan")))
+  with pytest.raises(ValueError, match=r"servo must have shape"):
+    e.set_restart_configuration(torch.ones(J, dtype=torch.bool), torch.zeros(J), torch.zeros(3))
+  with pytest.raises(ValueError, match=r"initial configuration must be in \[0, 2\), got 2"):
+    s.initial = 2
+  assert s.initial == 0
 
 
 def test_heuristic_picks_the_primitive_of_the_terrain_ahead():

@@ -11,6 +11,8 @@ step measured in the same run. --eager launches every kernel from Python instead
 on the CPU that is what the capture saves (MJWarp's step is ~4,000 launches a control step).
 
   python scripts/bench.py --num-envs 4096 16384 --steps 300
+  python scripts/bench.py --task car-leg-narrow --num-envs 4096             # task_env_step: ReconfigEnv.step
+  python scripts/bench.py --task fly-walk-mount --scheduler --num-envs 4096 # scheduler_step: the hierarchy's loop
 """
 
 from __future__ import annotations
@@ -48,6 +50,10 @@ def parse_args(argv=None):
   p.add_argument("--subtask", type=int, default=None,
                  help="with --task: every world starts at this sub-task's start, locked in its expert configuration "
                  "(each reset places it there: the configured start); default: the map's start, no lock active")
+  p.add_argument("--scheduler", action="store_true",
+                 help="with --task: SchedulerEnv.step (the hierarchy's macro step) over one untrained primitive per "
+                 "sub-task (Tab. 5 control tails, the expert configurations) with a random choice at every decision, "
+                 "so worlds switch and run transitions; its physics steps/s against the raw step")
   p.add_argument("--njmax", type=positive, default=128, help="constraint rows per world (both figures)")
   p.add_argument("--nconmax", type=positive, default=None, help="contacts per world (both figures)")
   return p.parse_args(argv)
@@ -180,6 +186,63 @@ def bench_task(args, device: str, card: str):
     }), flush=True)
 
 
+def bench_scheduler(args, device: str, card: str):
+  """SchedulerEnv.step of the task's map (no curriculum) over K untrained primitives of the size
+  the pipeline trains (its ControlActor config), each in its sub-task's expert configuration,
+  choosing a configuration uniformly at random at every decision: the scheduler's whole control
+  loop (every primitive's forward pass, the transitions, the restarts) against the raw step."""
+  import torch
+
+  from l2r_warp.env import make_env
+  from l2r_warp.primitive import ControlActor
+  from l2r_warp.runner import primitive_train_cfg
+  from l2r_warp.scheduler import Primitive, SchedulerEnv
+  from tasks import get_task
+
+  task = get_task(args.task)
+  cfg = primitive_train_cfg(task)
+  a_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
+  for n in args.num_envs:
+    env = make_env(task, n, device=device)
+    sim = env.sim
+    sim._use_graph = not args.eager
+    raw = bench_raw(sim.spec.to_xml(), n, argparse.Namespace(**{**vars(args), "njmax": sim.njmax,
+                                                                 "nconmax": args.nconmax}), device)
+    obs = env.get_observations()
+    prims = []
+    for k, st in enumerate(task.subtasks):
+      torch.manual_seed(k)
+      actor = ControlActor(obs, cfg["obs_groups"], "actor", env.num_actions, act_joint=sim.act_lock.tolist(),
+                           num_locks=sim.num_locks, **a_cfg).to(sim.torch_device)
+      mask, angles = env.configuration_tensors(st.expert)
+      prims.append(Primitive(actor, mask.float(), angles, k, f"untrained {st.name}"))
+    senv = SchedulerEnv(env, prims)
+    K, M = senv.K, senv.interval
+    gen = torch.Generator(device=sim.torch_device).manual_seed(0)
+    choose = lambda: torch.randint(0, K, (n, 1), generator=gen, device=sim.torch_device).float()  # noqa: E731
+    for _ in range(args.warmup):
+      senv.step(choose())
+    decisions = max(1, (args.env_steps or args.steps * n) // (n * M))
+    switches = torch.zeros((), device=sim.torch_device)
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(decisions):
+      senv.step(choose())
+      switches += senv.last_switched.sum()
+    _sync(device)
+    dt = time.perf_counter() - t0
+    steps = decisions * M
+    rate = n * steps * sim.decimation / dt
+    print(json.dumps({
+      "figure": "scheduler_step", "task": task.id, "num_envs": n, "primitives": K, "interval": M,
+      "decisions": decisions, "env_steps": n * steps, "env_steps_per_s": round(n * steps / dt),
+      "physics_steps_per_s": round(rate), "raw_mjwarp_physics_steps_per_s": round(raw),
+      "ratio_vs_raw": round(rate / raw, 3), "switches_per_decision": round(float(switches) / (n * decisions), 3),
+      "control_hidden": a_cfg["hidden_dims"], "finite": bool(torch.isfinite(sim.qpos).all()),
+      "device": card, "captured": not args.eager,
+    }), flush=True)
+
+
 def main(argv=None):
   args = parse_args(argv)
   from l2r_warp.models import quadruped_xml
@@ -192,6 +255,10 @@ def main(argv=None):
   card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
   if args.subtask is not None and not args.task:
     raise SystemExit("bench.py: --subtask needs --task")
+  if args.scheduler and (not args.task or args.subtask is not None):
+    raise SystemExit("bench.py: --scheduler needs --task and runs the task's whole map (no --subtask)")
+  if args.scheduler:
+    return bench_scheduler(args, device, card)
   if args.task:
     return bench_task(args, device, card)
   xml = quadruped_xml(timestep=args.timestep, integrator=args.integrator)

@@ -755,6 +755,31 @@ def test_bench_task_mode_reports_env_against_raw(tmp_path):
   assert row["raw_mjwarp_physics_steps_per_s"] > 0 and row["ratio_vs_raw"] > 0 and row["sim_ratio_vs_raw"] > 0
 
 
+def test_bench_scheduler_mode_reports_the_hierarchys_loop_against_raw():
+  """scripts/bench.py --task T --scheduler: SchedulerEnv.step over one untrained primitive per
+  sub-task with random choices, against the raw MJWarp step, as a JSON line (CPU, tiny: one
+  decision of the task's 25 control steps); without --task it says what it needs."""
+  import json
+  import os
+  import subprocess
+  import sys
+
+  root = os.path.join(os.path.dirname(__file__), "..")
+  bench = [sys.executable, os.path.join(root, "scripts", "bench.py")]
+  env = dict(os.environ, PYTHONPATH=root)
+  res = subprocess.run(bench + ["--task", "car-leg-narrow", "--scheduler", "--num-envs", "2", "--steps", "25",
+                                "--warmup", "1", "--device", "cpu"],
+                       capture_output=True, text=True, env=env, timeout=600)
+  assert res.returncode == 0, res.stderr[-2000:]
+  row = json.loads([l for l in res.stdout.splitlines() if l.startswith("{")][-1])
+  assert row["figure"] == "scheduler_step" and row["primitives"] == 2 and row["interval"] == 25
+  assert row["decisions"] == 1 and row["env_steps"] == 50 and row["finite"]
+  assert 0.0 <= row["switches_per_decision"] <= 1.0 and row["control_hidden"] == [1024, 1024, 1024]
+  assert row["raw_mjwarp_physics_steps_per_s"] > 0 and row["ratio_vs_raw"] > 0
+  bad = subprocess.run(bench + ["--scheduler", "--device", "cpu"], capture_output=True, text=True, env=env, timeout=300)
+  assert bad.returncode != 0 and "--scheduler needs --task" in bad.stderr
+
+
 def test_updown_term_is_capped_above_the_terrain_ahead():
   """fly-walk-mount's up/down term with the clearance cap: in front of the mountain (x = 54,
   15 m high 11 m ahead) the cap is 15 + 2 = 17 m. Falling freely from 30 m (above the cap)

@@ -510,6 +510,24 @@ def test_train_primitive_rejects_bad_input(args, msg):
   assert res.returncode == 2 and msg in res.stderr
 
 
+def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
+  """train/primitive.py --init-controller without --action-std: PPO starts around the clone at
+  action std 0.2 (WARM_START_ACTION_STD), not the task's 1.0, and says so; the checkpoint, after
+  one PPO update, holds 0.2 within 0.01 on every actuator. (At 1.0, PPO crashed the lane clone within three iterations: RESULTS.md,
+  session 37.)"""
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-narrow",
+                        "--subtask", "1", "--configuration", "expert", "--init-controller",
+                        "examples/car_leg_narrow_scripted.py:drive_centred", "--init-steps", "4", "--init-dagger", "0",
+                        "--num-envs", "2", "--small", "--max-iterations", "1", "--num-steps-per-env", "2",
+                        "--device", "cpu", "--log-dir", str(tmp_path), "--run-name", "w"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=600)
+  assert res.returncode == 0, res.stderr[-3000:]
+  assert "explores around the clone at action std 0.2" in res.stdout
+  ckpt = torch.load(tmp_path / "car-leg-narrow" / "w" / "subtask_1" / "model_0.pt", weights_only=False)
+  std = ckpt["actor_state_dict"]["distribution.std_param"]
+  assert torch.allclose(std, torch.full_like(std, 0.2), atol=0.01), std
+
+
 def test_failed_export_leaves_nothing_half_written(tmp_path):
   """An export that fails midway leaves the previous export untouched and no temporary files."""
   from l2r_warp.export import _atomic_dir

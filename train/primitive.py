@@ -40,8 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="train on the task's map from the start, also where the sub-task declares a terrain curriculum")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
   p.add_argument("--action-std", type=positive_float, default=None,
-                 help="the control tail's initial action std (default: the task's, 1.0; actions are in [-1, 1]); "
-                      "with --resume, the resumed policy's std is reset to it")
+                 help="the control tail's initial action std (default: the task's, 1.0, or 0.2 with "
+                      "--init-controller; actions are in [-1, 1]); with --resume, the resumed policy's std is reset "
+                      "to it")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None,
                  help="PPO's entropy coefficient (default: the task's, Tab. 6)")
   p.add_argument("--learning-rate", type=positive_float, default=None,
@@ -68,6 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
                       "(ObsParams.joint_angles, raw), with --resume the checkpoint's")
   p.add_argument("--small", action="store_true", help="small networks (256 x 256) for CPU smoke runs")
   return p
+
+
+# a warm-started primitive's action std unless --action-std is given: the task's (1.0) is noise as
+# large as the actions, which PPO turned into crashes within three iterations of a lane clone
+# (RESULTS.md, session 37); the stairs climber's and the flight's clones fine-tune at 0.2-0.3
+WARM_START_ACTION_STD = 0.2
 
 
 def check_init_flags(p: argparse.ArgumentParser, args) -> None:
@@ -122,9 +129,14 @@ def train_one(args, task, subtask: int, run_dir: str):
   env = make_env(task, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask,
                  curriculum=not getattr(args, "no_curriculum", False))
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
+  action_std = getattr(args, "action_std", None)
+  if action_std is None and getattr(args, "init_controller", None):
+    action_std = WARM_START_ACTION_STD
+    print(f"[primitive] PPO explores around the clone at action std {action_std} (--action-std sets another; "
+          f"the task's {task.train.action_std} would undo it: RESULTS.md, session 37)")
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
-                            action_std=getattr(args, "action_std", None), entropy_coef=getattr(args, "entropy_coef", None),
+                            action_std=action_std, entropy_coef=getattr(args, "entropy_coef", None),
                             learning_rate=getattr(args, "learning_rate", None),
                             lr_schedule=getattr(args, "lr_schedule", None) or "adaptive", **hidden)
   if getattr(args, "stage_opt_start_steps", None):

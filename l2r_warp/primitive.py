@@ -525,7 +525,8 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
   clock) cannot be cloned (RESULTS.md, session 14).
 
   Returns the samples, the controller's and the clone's RMS action difference over free actuators
-  (on all samples) and the actions' RMS, both rounds' returns per world, and the critic's RMSE
+  (on all samples; and the median and 99th percentile of each sample's own RMS difference) and
+  the actions' RMS, both rounds' returns per world, and the critic's RMSE
   against its targets with their standard deviation."""
   from l2r_warp.scheduler import _last_linear, _value_targets
 
@@ -612,9 +613,15 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
     fit(critic.mlp.parameters(), lambda i: ((values(Olast[i]) - targets[i]) ** 2).mean(), Olast.shape[0])
   with torch.no_grad():
     err, k = action_err(Ok, Ak)
+    # each sample's RMS error over its free actuators: the median and the 99th percentile tell a
+    # clone that is good almost everywhere (a few wild samples inflate the RMSE) from a poor one
+    free = actor._free if actor._free is not None else torch.ones_like(err)  # this batch's, [S, nu]
+    per = (err.sum(-1) / free.sum(-1).clamp(min=1.0)).sqrt().sort().values
+    q = lambda f: per[min(per.numel() - 1, int(f * per.numel()))].item()  # noqa: E731
     out = {"samples": Ok.shape[0], "steps": int(steps), "dagger": int(dagger), "noise": noise,
            "action_rms": ((Ak ** 2) * actor._free if actor._free is not None else Ak ** 2).sum().div(k).sqrt().item(),
            "action_rmse": err.sum().div(k).sqrt().item(),
+           "action_error_median": q(0.5), "action_error_p99": q(0.99),
            "controller_return_per_world": returns[0], "clone_return_per_world": returns[1:]}
     if targets is not None:
       out["value_rmse"] = (values(Olast) - targets).pow(2).mean().sqrt().item()

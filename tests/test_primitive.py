@@ -611,6 +611,10 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
     imitate_controller(runner.alg, env, controller, 10, dagger=0.5)
   fit = imitate_controller(runner.alg, env, controller, STEPS, updates=1500, batch_size=512, dagger=1, value_rounds=2)
   assert fit["samples"] == 2 * STEPS * n and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
+  # each sample's own RMS error: the typical (median) sample is fitted as well, and the 99th
+  # percentile is no lower than the median
+  assert 0.0 < fit["action_error_median"] < 0.2 * fit["action_rms"], fit
+  assert fit["action_error_median"] <= fit["action_error_p99"], fit
   assert fit["value_rmse"] < fit["value_target_std"], fit
   assert torch.allclose(runner.alg.get_policy().distribution.std_param, torch.full((28,), 0.5))
   # the normaliser stays frozen under PPO (train mode) and through a checkpoint

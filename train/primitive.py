@@ -171,7 +171,8 @@ def train_one(args, task, subtask: int, run_dir: str):
                              **({} if args.init_noise is None else {"noise": args.init_noise}))
     fit.update(controller=args.init_controller, seconds=round(time.time() - t_fit, 1))
     print(f"[primitive] warm start from {args.init_controller}: {fit['samples']} samples in {fit['seconds']} s, "
-          f"action RMSE {fit['action_rmse']:.3f} (actions' RMS {fit['action_rms']:.3f}), critic RMSE "
+          f"action RMSE {fit['action_rmse']:.3f} (per sample: median {fit['action_error_median']:.3f}, 99th "
+          f"percentile {fit['action_error_p99']:.3f}; actions' RMS {fit['action_rms']:.3f}), critic RMSE "
           f"{fit.get('value_rmse', float('nan')):.2f} (targets' std {fit.get('value_target_std', float('nan')):.2f}); "
           f"return per world: controller {fit['controller_return_per_world']:.1f}, clone "
           f"{[round(r, 1) for r in fit['clone_return_per_world']]}")

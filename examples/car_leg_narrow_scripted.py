@@ -93,7 +93,7 @@ def drive_centred(env: ReconfigEnv, step: int = 0, v_max: float = 8.0, v_mouth: 
 
 def run(subtask: int, seconds: float, num_envs: int = 8, device: str = "cpu", seed: int = 0, **kw) -> dict:
   """drive_centred from the sub-task's own start (0: the car at the map's start; 1: the folded car
-  3-40 m before the lane, up to 6 m off its line), in its expert configuration, for `seconds`:
+  3-100 m before the lane, up to 6 m off its line), in its expert configuration, for `seconds`:
   where each world is at the end (x, y, yaw), its y where it first came within 2 m of the lane,
   and whether its episode ended (a crash; the world then restarts)."""
   env = make_env(TASK, num_envs, device=device, seed=seed, subtask=subtask)

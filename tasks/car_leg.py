@@ -119,11 +119,14 @@ NARROW = TaskSpec(
   id="car-leg-narrow",
   robot=robot(limb_range=80.0, steer_axis=(1.0, 0.0, 0.0), power=500.0),
   map=Map([Plane(100.0), NarrowLane(100.0, 1.2, wall_height=2.0)], x_start=-95.0, x_end=800.0),
-  # the lane's episodes start up to 40 m before it (x -35 to 2) and up to 6 m off its centre line:
-  # a scheduler that folds early hands over there, and the car does not hold the line (the rule at
-  # a 40-m lookahead folds at x -36). examples/car_leg_narrow_scripted.py:drive_centred gets in from
-  # 30-45 m back and 4-7 m off (tests/test_tasks.py); from near the mouth and far off no car gets in
-  subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0, start_spread=37.0,
+  # the lane's episodes start anywhere from the map's start to 3 m before the lane (x -95 to 2) and
+  # up to 6 m off its centre line: a scheduler may fold anywhere on the plane, the folded car alone
+  # drives from the map's start (compare's "primitive 1" row), and the car does not hold the line.
+  # A clone trained on starts 3-40 m back drove from the map's start at 12.8 m/s, faster than its
+  # teacher ever goes, and drifted 16 m off the line (RESULTS.md, session 37).
+  # examples/car_leg_narrow_scripted.py:drive_centred gets in from 30-45 m back and 4-7 m off
+  # (tests/test_tasks.py) and 13 of 16 times from these starts; from near the mouth and far off no car gets in
+  subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0, start_spread=97.0,
                                                       start_y=6.0)],
   horizon=20.0,
   sim=SIM,

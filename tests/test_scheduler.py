@@ -310,7 +310,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     if mode == "hierarchy":
       assert data["scheduler_checkpoint"] == "model_0.pt"
       hier = data
-  # a primitive evaluated from its own sub-task's start (the lane, 3 to 40 m before it): 1 decision
+  # a primitive evaluated from its own sub-task's start (the lane, 3 to 100 m before it): 1 decision
   # of 0.12 s leaves it within 0.5 m of there; S still counts from the map's start
   from l2r_warp.evaluation import EvaluationError, evaluate
   from tasks import get_task

@@ -321,14 +321,15 @@ def test_the_profile_shows_the_walls_where_the_rays_meet_them():
 
 
 def test_the_lane_primitive_starts_spread_back_and_sideways():
-  """car-leg-narrow's lane sub-task (SubTask start_spread 37, start_y 6): its primitive's episodes
-  start between x -35 and 2 (3 to 40 m before the lane), within 6 m of the centre line, both
+  """car-leg-narrow's lane sub-task (SubTask start_spread 97, start_y 6): its primitive's episodes
+  start between x -95 (the map's start) and 2 (3 to 100 m before the lane), within 6 m of the centre line, both
   spread; a hierarchy's start on the centre line at the map's start. A negative start_y is
   refused by name."""
   task = get_task("car-leg-narrow")
   q = make_env(task, 32, device="cpu", seed=0, subtask=1).sim.qpos
   x, y = q[:, 0], q[:, 1]
-  assert ((x >= -35.0 - 1e-5) & (x <= 2.0 + 1e-5)).all() and x.max() - x.min() > 18.0, x
+  assert ((x >= -95.0 - 1e-5) & (x <= 2.0 + 1e-5)).all() and x.max() - x.min() > 50.0, x
+  assert (x < -40.0).any() and (x > -35.0).any(), x  # further back than the old 3-40 m, and within it
   assert (y.abs() <= 6.0 + 1e-5).all() and y.max() - y.min() > 6.0, y
   q = make_env(task, 4, device="cpu", seed=0).sim.qpos
   assert torch.equal(q[:, 1], torch.zeros(4)) and torch.allclose(q[:, 0], torch.full((4,), task.map.x_start)), q[:, :2]

@@ -440,7 +440,8 @@ class ReconfigEnv(VecEnv):
       if tuple(servo.shape) != (sim.nu, 3):
         raise ValueError(f"set_restart_configuration: servo must have shape ({sim.nu}, 3), got {tuple(servo.shape)}")
       servo = servo.expand(N, -1, -1)
-    self._restart = (mask.expand(N, -1), angles.expand(N, -1), servo)
+    # float32 as Simulator stages it: no conversion in the resets inside step()
+    self._restart = (mask.float().expand(N, -1), angles.expand(N, -1), servo)
 
   @property
   def restart_configuration(self):

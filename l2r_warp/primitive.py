@@ -577,14 +577,14 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
       opt.step()
 
   def action_err(O, A):
-    """Squared errors over the free actuators and their count."""
+    """Squared errors over the free actuators [S, nu] and which actuators are free (1.0) [S, nu]."""
     m = actor.mlp(actor.get_latent(O))
     free = actor._free if actor._free is not None else torch.ones_like(m)
-    return ((m - A) ** 2) * free, free.sum().clamp(min=1.0)
+    return ((m - A) ** 2) * free, free
 
   def bc_loss(O, A):
-    err, k = action_err(O, A)
-    return err.sum() / k
+    err, free = action_err(O, A)
+    return err.sum() / free.sum().clamp(min=1.0)
 
   O_all, A_all, returns = [], [], []
   for k in range(int(dagger) + 1):
@@ -612,14 +612,14 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
       out_layer.bias += (targets - v.reshape(-1)).mean()  # returns are in the hundreds: shift the bias at once
     fit(critic.mlp.parameters(), lambda i: ((values(Olast[i]) - targets[i]) ** 2).mean(), Olast.shape[0])
   with torch.no_grad():
-    err, k = action_err(Ok, Ak)
+    err, free = action_err(Ok, Ak)
+    k = free.sum().clamp(min=1.0)
     # each sample's RMS error over its free actuators: the median and the 99th percentile tell a
     # clone that is good almost everywhere (a few wild samples inflate the RMSE) from a poor one
-    free = actor._free if actor._free is not None else torch.ones_like(err)  # this batch's, [S, nu]
     per = (err.sum(-1) / free.sum(-1).clamp(min=1.0)).sqrt().sort().values
     q = lambda f: per[min(per.numel() - 1, int(f * per.numel()))].item()  # noqa: E731
     out = {"samples": Ok.shape[0], "steps": int(steps), "dagger": int(dagger), "noise": noise,
-           "action_rms": ((Ak ** 2) * actor._free if actor._free is not None else Ak ** 2).sum().div(k).sqrt().item(),
+           "action_rms": ((Ak ** 2) * free).sum().div(k).sqrt().item(),
            "action_rmse": err.sum().div(k).sqrt().item(),
            "action_error_median": q(0.5), "action_error_p99": q(0.99),
            "controller_return_per_world": returns[0], "clone_return_per_world": returns[1:]}

@@ -130,6 +130,13 @@ def bench_sim(xml: str, n: int, args, device: str) -> tuple[float, dict]:
   return rate, {"locks": J, "fluid_geoms": sim.fluid_geoms.ngeom_fluid, "finite": finite}
 
 
+def bench_raw_of(env, args, device: str) -> float:
+  """bench_raw of the env's own compiled model at its worlds and njmax (--nconmax as given)."""
+  sim = env.sim
+  cfg = argparse.Namespace(**{**vars(args), "njmax": sim.njmax, "nconmax": args.nconmax})
+  return bench_raw(sim.spec.to_xml(), env.num_envs, cfg, device)
+
+
 def bench_task(args, device: str, card: str):
   """Raw MJWarp step of the task's compiled model (locks declared, none active) against the
   env's step with random actions in [-1, 1], in physics steps/s; non-finite and crash counts."""
@@ -149,8 +156,7 @@ def bench_task(args, device: str, card: str):
       env.set_expert_configuration(k)
     sim = env.sim
     sim._use_graph = not args.eager  # before its first step: the capture happens there
-    xml = sim.spec.to_xml()
-    raw = bench_raw(xml, n, argparse.Namespace(**{**vars(args), "njmax": sim.njmax, "nconmax": args.nconmax}), device)
+    raw = bench_raw_of(env, args, device)
     steps = max(1, (args.env_steps or args.steps * n) // n)
     gen = torch.Generator(device=sim.torch_device).manual_seed(0)
     for _ in range(args.warmup):
@@ -205,9 +211,8 @@ def bench_scheduler(args, device: str, card: str):
   for n in args.num_envs:
     env = make_env(task, n, device=device)
     sim = env.sim
-    sim._use_graph = not args.eager
-    raw = bench_raw(sim.spec.to_xml(), n, argparse.Namespace(**{**vars(args), "njmax": sim.njmax,
-                                                                 "nconmax": args.nconmax}), device)
+    sim._use_graph = not args.eager  # before its first step: the capture happens there
+    raw = bench_raw_of(env, args, device)
     obs = env.get_observations()
     prims = []
     for k, st in enumerate(task.subtasks):

@@ -133,7 +133,7 @@ def train_one(args, task, subtask: int, run_dir: str):
   if action_std is None and getattr(args, "init_controller", None):
     action_std = WARM_START_ACTION_STD
     print(f"[primitive] PPO explores around the clone at action std {action_std} (--action-std sets another; "
-          f"the task's {task.train.action_std} would undo it: RESULTS.md, session 37)")
+          f"at the task's {task.train.action_std} PPO undid a lane clone: RESULTS.md, session 37)")
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             action_std=action_std, entropy_coef=getattr(args, "entropy_coef", None),

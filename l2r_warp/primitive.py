@@ -618,7 +618,7 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
     # clone that is good almost everywhere (a few wild samples inflate the RMSE) from a poor one
     per = (err.sum(-1) / free.sum(-1).clamp(min=1.0)).sqrt().sort().values
     q = lambda f: per[min(per.numel() - 1, int(f * per.numel()))].item()  # noqa: E731
-    out = {"samples": Ok.shape[0], "steps": int(steps), "dagger": int(dagger), "noise": noise,
+    out = {"samples": Ok.shape[0], "steps": int(steps), "dagger": int(dagger), "updates": int(updates), "noise": noise,
            "action_rms": ((Ak ** 2) * free).sum().div(k).sqrt().item(),
            "action_rmse": err.sum().div(k).sqrt().item(),
            "action_error_median": q(0.5), "action_error_p99": q(0.99),

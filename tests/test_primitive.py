@@ -489,6 +489,9 @@ def test_primitive_train_cfg_refuses_a_bad_step_or_schedule():
   (["--init-steps", "5"], "--init-steps 5 needs --init-controller"),
   (["--init-dagger", "2"], "--init-dagger 2 needs --init-controller"),
   (["--init-noise", "0.1"], "--init-noise 0.1 needs --init-controller"),
+  (["--init-updates", "5"], "--init-updates 5 needs --init-controller"),
+  (["--init-controller", "examples/fly_walk_scripted.py:flight_policy", "--configuration", "expert",
+    "--init-updates", "0"], "positive integer"),
   (["--learning-rate", "0"], "positive"),
   (["--lr-schedule", "cosine"], "invalid choice"),
   (["--init-controller", "examples/fly_walk_scripted.py:flight_policy", "--configuration", "expert",
@@ -511,10 +514,12 @@ def test_train_primitive_rejects_bad_input(args, msg):
 
 
 def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
-  """train/primitive.py --init-controller without --action-std: PPO starts around the clone at
-  action std 0.2 (WARM_START_ACTION_STD), not the task's 1.0, and says so; the checkpoint, after
-  one PPO update, holds 0.2 within 0.01 on every actuator. (At 1.0, PPO crashed the lane clone within three iterations: RESULTS.md,
-  session 37.)"""
+  """train/primitive.py --init-controller without --action-std or --lr-schedule: PPO starts around
+  the clone at action std 0.2 (WARM_START_ACTION_STD), not the task's 1.0, and takes fixed steps of
+  1e-5 (WARM_START_LEARNING_RATE), not rsl-rl's adaptive ones, and says both; the checkpoint, after
+  one PPO update, holds 0.2 within 0.01 on every actuator and Adam's step is still 1e-5 (the
+  adaptive schedule moves it after every minibatch). (At 1.0, PPO crashed the lane clone within
+  three iterations, RESULTS.md session 37; one adaptive iteration undid it, session 38.)"""
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-narrow",
                         "--subtask", "1", "--configuration", "expert", "--init-controller",
                         "examples/car_leg_narrow_scripted.py:drive_centred", "--init-steps", "4", "--init-dagger", "0",
@@ -523,9 +528,12 @@ def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
                        capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=600)
   assert res.returncode == 0, res.stderr[-3000:]
   assert "explores around the clone at action std 0.2" in res.stdout
+  assert "fine-tunes the clone at a fixed step of 1e-05" in res.stdout
   ckpt = torch.load(tmp_path / "car-leg-narrow" / "w" / "subtask_1" / "model_0.pt", weights_only=False)
   std = ckpt["actor_state_dict"]["distribution.std_param"]
   assert torch.allclose(std, torch.full_like(std, 0.2), atol=0.01), std
+  steps = {g["lr"] for g in ckpt["optimizer_state_dict"]["param_groups"]}
+  assert steps == {1e-5}, steps
 
 
 def test_failed_export_leaves_nothing_half_written(tmp_path):
@@ -610,7 +618,7 @@ def test_controller_warm_start_clones_the_scripted_flight_that_flies():
   with pytest.raises(ValueError, match="dagger must be an integer >= 0, got 0.5"):
     imitate_controller(runner.alg, env, controller, 10, dagger=0.5)
   fit = imitate_controller(runner.alg, env, controller, STEPS, updates=1500, batch_size=512, dagger=1, value_rounds=2)
-  assert fit["samples"] == 2 * STEPS * n and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
+  assert fit["samples"] == 2 * STEPS * n and fit["updates"] == 1500 and fit["action_rmse"] < 0.2 * fit["action_rms"], fit
   # each sample's own RMS error: the typical (median) sample is fitted as well, and the 99th
   # percentile is no lower than the median
   assert 0.0 < fit["action_error_median"] < 0.2 * fit["action_rms"], fit

@@ -47,9 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
                  help="PPO's entropy coefficient (default: the task's, Tab. 6)")
   p.add_argument("--learning-rate", type=positive_float, default=None,
                  help="PPO's learning rate (default: the task's, 3e-4); design tails keep the task's")
-  p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="adaptive",
+  p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
                  help="rsl-rl's adaptive schedule grows the step 1.5x per minibatch while the KL is small (up to "
-                      "1e-2); fixed keeps --learning-rate (e.g. to fine-tune a warm-started clone gently)")
+                      "1e-2); fixed keeps --learning-rate (default: adaptive, or fixed at 1e-5 with --init-controller, "
+                      "which fine-tunes a clone gently)")
   p.add_argument("--init-controller", default=None, metavar="PATH.py:NAME",
                  help="with --configuration expert: start the control tail from behaviour cloning of a scripted "
                       "state-feedback controller NAME(env, step) -> actions (e.g. "
@@ -59,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="with --init-controller: control steps per world and round (default 200)")
   p.add_argument("--init-dagger", type=int, default=None, metavar="ROUNDS",
                  help="with --init-controller: DAgger rounds after the controller's own (default 1; 0: plain cloning)")
+  p.add_argument("--init-updates", type=positive, default=None, metavar="STEPS",
+                 help="with --init-controller: Adam steps of the behaviour cloning after each round, on minibatches "
+                      "of 4096 of all rounds' samples (default 2000)")
   p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
                  help="with --init-controller: std of the Gaussian noise (action units) added to the actions every "
                       "round executes (default 0.2; DART-style, so the labels cover the states next to the path)")
@@ -75,13 +79,18 @@ def build_parser() -> argparse.ArgumentParser:
 # large as the actions, which PPO turned into crashes within three iterations of a lane clone
 # (RESULTS.md, session 37); the stairs climber's and the flight's clones fine-tune at 0.2-0.3
 WARM_START_ACTION_STD = 0.2
+# and its PPO step unless --lr-schedule / --learning-rate are given: rsl-rl's adaptive schedule grows
+# Adam's step to ~1e-2 within one iteration, which undid a drone clone (session 17) and a lane clone
+# (session 38: the DAgger clone's episodes reached S 0.81 from the lane's spread starts, the one
+# after a single adaptive iteration 0.50)
+WARM_START_LR_SCHEDULE, WARM_START_LEARNING_RATE = "fixed", 1e-5
 
 
 def check_init_flags(p: argparse.ArgumentParser, args) -> None:
   """--init-controller starts a new expert-configuration primitive: not with --resume or a learned design."""
   if args.init_controller is None:
     for flag, v in (("--init-steps", args.init_steps), ("--init-dagger", args.init_dagger),
-                    ("--init-noise", args.init_noise)):
+                    ("--init-updates", args.init_updates), ("--init-noise", args.init_noise)):
       if v is not None:
         p.error(f"{flag} {v} needs --init-controller")
     return
@@ -134,11 +143,17 @@ def train_one(args, task, subtask: int, run_dir: str):
     action_std = WARM_START_ACTION_STD
     print(f"[primitive] PPO explores around the clone at action std {action_std} (--action-std sets another; "
           f"at the task's {task.train.action_std} PPO undid a lane clone: RESULTS.md, session 37)")
+  learning_rate, lr_schedule = getattr(args, "learning_rate", None), getattr(args, "lr_schedule", None)
+  if getattr(args, "init_controller", None) and lr_schedule is None:
+    lr_schedule = WARM_START_LR_SCHEDULE
+    learning_rate = WARM_START_LEARNING_RATE if learning_rate is None else learning_rate
+    print(f"[primitive] PPO fine-tunes the clone at a {lr_schedule} step of {learning_rate:g} (--lr-schedule adaptive "
+          f"or --learning-rate set others; rsl-rl's adaptive step undid a lane clone in one iteration: RESULTS.md, "
+          f"session 38)")
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             action_std=action_std, entropy_coef=getattr(args, "entropy_coef", None),
-                            learning_rate=getattr(args, "learning_rate", None),
-                            lr_schedule=getattr(args, "lr_schedule", None) or "adaptive", **hidden)
+                            learning_rate=learning_rate, lr_schedule=lr_schedule or "adaptive", **hidden)
   if getattr(args, "stage_opt_start_steps", None):
     cfg["algorithm"]["stage_opt_start_steps"] = args.stage_opt_start_steps
   os.makedirs(out, exist_ok=True)
@@ -168,7 +183,8 @@ def train_one(args, task, subtask: int, run_dir: str):
     t_fit = time.time()
     fit = imitate_controller(runner.alg, env, load_controller(args.init_controller), args.init_steps or 200,
                              dagger=1 if args.init_dagger is None else args.init_dagger, seed=args.seed,
-                             **({} if args.init_noise is None else {"noise": args.init_noise}))
+                             **({} if args.init_noise is None else {"noise": args.init_noise}),
+                             **({} if args.init_updates is None else {"updates": args.init_updates}))
     fit.update(controller=args.init_controller, seconds=round(time.time() - t_fit, 1))
     print(f"[primitive] warm start from {args.init_controller}: {fit['samples']} samples in {fit['seconds']} s, "
           f"action RMSE {fit['action_rmse']:.3f} (per sample: median {fit['action_error_median']:.3f}, 99th "

@@ -87,12 +87,16 @@ def non_negative_float(v: str) -> float:
   return fv
 
 
-def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations: int = 500):
+def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations: int = 500,
+               iterations_help: str | None = None):
+  """The flags every training takes. `iterations_help`: --max-iterations also takes 0, which the
+  caller gives a meaning to (train/primitive.py: the warm start alone), described by this text."""
   p.add_argument("--task", default=None, help="task id, or a task file PATH.py[:NAME] (default: the registry's "
                  "default task)")
   p.add_argument("--num-envs", type=positive, default=num_envs)
   p.add_argument("--device", default=None, help="default: cuda:0 when available, else cpu")
-  p.add_argument("--max-iterations", type=positive, default=max_iterations)
+  p.add_argument("--max-iterations", type=positive if iterations_help is None else non_negative_int,
+                 default=max_iterations, help=iterations_help)
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--log-dir", default="runs")
   p.add_argument("--run-name", default=None, help="default: a timestamp")

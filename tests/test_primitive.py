@@ -485,11 +485,12 @@ def test_primitive_train_cfg_refuses_a_bad_step_or_schedule():
   (["--stage-opt-start-steps", "0"], "positive integer"),
   (["--task", "car-leg-stairs", "--subtask", "9"], "--subtask must be in"),
   (["--num-envs", "0"], "positive integer"),
-  (["--max-iterations", "-3"], "positive integer"),
+  (["--max-iterations", "-3"], "must be an integer >= 0, got -3"),
   (["--init-steps", "5"], "--init-steps 5 needs --init-controller"),
   (["--init-dagger", "2"], "--init-dagger 2 needs --init-controller"),
   (["--init-noise", "0.1"], "--init-noise 0.1 needs --init-controller"),
   (["--init-updates", "5"], "--init-updates 5 needs --init-controller"),
+  (["--max-iterations", "0"], "--max-iterations 0 (the warm start alone) needs --init-controller"),
   (["--init-controller", "examples/fly_walk_scripted.py:flight_policy", "--configuration", "expert",
     "--init-updates", "0"], "positive integer"),
   (["--learning-rate", "0"], "positive"),
@@ -534,6 +535,26 @@ def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
   assert torch.allclose(std, torch.full_like(std, 0.2), atol=0.01), std
   steps = {g["lr"] for g in ckpt["optimizer_state_dict"]["param_groups"]}
   assert steps == {1e-5}, steps
+
+
+def test_max_iterations_0_saves_the_clone_before_any_ppo_update(tmp_path):
+  """train/primitive.py --init-controller ... --max-iterations 0: the warm start alone. model_0.pt is
+  the clone as the cloning left it: Adam has taken no PPO step (its state is empty), and its
+  actions are the ones the warm start fitted (the clone's error against the controller on fresh
+  states is of the size warm_start.json reports, not the untrained network's)."""
+  run = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-narrow", "--subtask", "1",
+         "--configuration", "expert", "--init-controller", "examples/car_leg_narrow_scripted.py:drive_centred",
+         "--init-steps", "6", "--init-dagger", "0", "--init-updates", "300", "--num-envs", "2", "--small",
+         "--max-iterations", "0", "--device", "cpu", "--log-dir", str(tmp_path), "--run-name", "c"]
+  res = subprocess.run(run, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=600)
+  assert res.returncode == 0, res.stderr[-3000:]
+  out = tmp_path / "car-leg-narrow" / "c" / "subtask_1"
+  assert sorted(p.name for p in out.glob("model_*.pt")) == ["model_0.pt"]
+  ckpt = torch.load(out / "model_0.pt", weights_only=False)
+  assert ckpt["iter"] == 0 and ckpt["optimizer_state_dict"]["state"] == {}, ckpt["optimizer_state_dict"]["state"]
+  fit = json.loads((out / "warm_start.json").read_text())
+  assert fit["updates"] == 300 and fit["samples"] == 12, fit
+  assert (out / "onnx").is_dir()
 
 
 def test_failed_export_leaves_nothing_half_written(tmp_path):

@@ -22,7 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
   from l2r_warp.task import JOINT_ANGLE_MODES
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  add_common(p)
+  add_common(p, iterations_help="PPO iterations (default 500); 0 with --init-controller: the warm start alone, "
+                                 "saved as model_0.pt (the clone before any PPO update, e.g. to evaluate it)")
   g = p.add_mutually_exclusive_group()
   g.add_argument("--subtask", type=int, default=None, help="sub-task index (default 0)")
   g.add_argument("--all-subtasks", action="store_true", help="train the K primitives of the task")
@@ -93,6 +94,9 @@ def check_init_flags(p: argparse.ArgumentParser, args) -> None:
                     ("--init-updates", args.init_updates), ("--init-noise", args.init_noise)):
       if v is not None:
         p.error(f"{flag} {v} needs --init-controller")
+    if args.max_iterations == 0:
+      p.error("--max-iterations 0 (the warm start alone) needs --init-controller; without it, give a positive "
+              "integer")
     return
   if args.init_dagger is not None and args.init_dagger < 0:
     p.error(f"--init-dagger must be >= 0, got {args.init_dagger}")
@@ -197,7 +201,7 @@ def train_one(args, task, subtask: int, run_dir: str):
   runner.time_budget_s = getattr(args, "max_seconds", None)
   t0, steps0 = time.time(), runner.alg.env_steps
   runner.learn(args.max_iterations)
-  wall = time.time() - t0
+  wall = max(time.time() - t0, 1e-6)  # --max-iterations 0: the warm start alone, saved as model_0.pt
   check_ranks_agree(runner, "primitive")
   if rank != 0:
     return out

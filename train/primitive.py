@@ -82,8 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
 WARM_START_ACTION_STD = 0.2
 # and its PPO step unless --lr-schedule / --learning-rate are given: rsl-rl's adaptive schedule grows
 # Adam's step to ~1e-2 within one iteration, which undid a drone clone (session 17) and a lane clone
-# (session 38: the DAgger clone's episodes reached S 0.81 from the lane's spread starts, the one
-# after a single adaptive iteration 0.50)
+# (session 38: from one clone, 6 of 8 episodes got into the lane after a fixed-step iteration, none
+# after an adaptive one)
 WARM_START_LR_SCHEDULE, WARM_START_LEARNING_RATE = "fixed", 1e-5
 
 

@@ -535,6 +535,8 @@ def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
   assert torch.allclose(std, torch.full_like(std, 0.2), atol=0.01), std
   steps = {g["lr"] for g in ckpt["optimizer_state_dict"]["param_groups"]}
   assert steps == {1e-5}, steps
+  fit = json.loads((tmp_path / "car-leg-narrow" / "w" / "subtask_1" / "warm_start.json").read_text())
+  assert fit["ppo"] == {"action_std": 0.2, "lr_schedule": "fixed", "learning_rate": 1e-5}, fit
 
 
 def test_max_iterations_0_saves_the_clone_before_any_ppo_update(tmp_path):

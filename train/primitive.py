@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--entropy-coef", type=non_negative_float, default=None,
                  help="PPO's entropy coefficient (default: the task's, Tab. 6)")
   p.add_argument("--learning-rate", type=positive_float, default=None,
-                 help="PPO's learning rate (default: the task's, 3e-4); design tails keep the task's")
+                 help="PPO's learning rate (default: the task's, 3e-4, or 1e-5 with --init-controller); design "
+                      "tails keep the task's")
   p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
                  help="rsl-rl's adaptive schedule grows the step 1.5x per minibatch while the KL is small (up to "
                       "1e-2); fixed keeps --learning-rate (default: adaptive, or fixed at 1e-5 with --init-controller, "

@@ -25,7 +25,8 @@ class EvaluationError(ValueError):
 def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, episodes: int = 64, seeds=(0,),
              device=None, interval=None, seconds: float | None = None, video: str | None = None, fps: int = 25,
              start_subtask: int | None = None, lookahead: float | None = None,
-             controllers: dict[int, str] | None = None, scheduler_checkpoint: int | None = None) -> dict:
+             controllers: dict[int, str] | None = None, scheduler_checkpoint: int | None = None,
+             primitive_checkpoints: dict[int, int] | None = None) -> dict:
   """S per episode for each seed (one episode per world, `episodes` worlds per seed), per-seed
   medians, their median and standard deviation across seeds, the mean S (per seed and over every
   episode), the switches made and where (x).
@@ -40,7 +41,9 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   has none, as) those sub-tasks' primitives, in their expert configurations (modes primitive and
   heuristic: a learned scheduler knows only its run's primitives). `scheduler_checkpoint` (mode
   hierarchy): the scheduler's model_<it>.pt to load instead of the latest, e.g. an earlier
-  iteration of a longer training."""
+  iteration of a longer training. `primitive_checkpoints` {subtask: it} (modes primitive and
+  heuristic): those primitives' model_<it>.pt instead of their latest, e.g. {1: 0}, a warm-started
+  clone as PPO's first iteration left it (a learned scheduler was trained over the latest ones)."""
   from l2r_warp.cli import checkpoint_iterations
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, checkpoint_infos, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
@@ -85,6 +88,10 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   if controllers and mode == "hierarchy":
     raise EvaluationError(f"controllers {controllers} replace primitives: they need mode primitive or heuristic "
                           "(a learned scheduler was trained over its run's own primitives)")
+  primitive_checkpoints = dict(primitive_checkpoints or {})
+  if primitive_checkpoints and mode == "hierarchy":
+    raise EvaluationError(f"primitive_checkpoints {primitive_checkpoints} replace primitives: they need mode primitive "
+                          "or heuristic (a learned scheduler was trained over its run's latest primitives)")
   seeds = list(seeds)
   if not seeds:
     raise EvaluationError("seeds must name at least one seed, got none")
@@ -95,11 +102,13 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     results["start_subtask"] = start_subtask
   if controllers:
     results["controllers"] = {str(k): v for k, v in sorted(controllers.items())}
+  if primitive_checkpoints:
+    results["primitive_checkpoints"] = {str(k): f"model_{v}.pt" for k, v in sorted(primitive_checkpoints.items())}
   E = episodes
   try:  # every seed in one batch: a group of `episodes` worlds per seed, started from that seed
     senv = make_scheduler_env(task, policy_dir, E * len(seeds), device, seeds[0], interval, start_subtask=start_subtask,
-                              controllers=controllers)
-  except ValueError as err:  # a run without that sub-task's primitive, a bad controller
+                              controllers=controllers, checkpoints=primitive_checkpoints)
+  except ValueError as err:  # a run without that sub-task's primitive, a bad controller or checkpoint
     raise EvaluationError(str(err)) from None
   e = senv.env
   if mode == "primitive":
@@ -181,7 +190,7 @@ def summarize(results: dict) -> dict:
 
 # what makes two evaluations the same policy measured the same way (seeds aside)
 POOL_KEYS = ("task", "mode", "policy", "subtask", "start_subtask", "controllers", "lookahead", "scheduler_checkpoint",
-             "L_map", "horizon_s", "device")
+             "primitive_checkpoints", "L_map", "horizon_s", "device")
 
 
 def pool(evaluations: list[dict], names: list[str] | None = None) -> dict:

@@ -181,10 +181,13 @@ def _subtask_start_obs(env: ReconfigEnv, subtask: int) -> torch.Tensor:
   return env.terrain_profile(x + env._obs_offsets[None, :], z.view(1, 1))
 
 
-def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] | None = None) -> list[Primitive]:
+def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] | None = None,
+                    checkpoints: dict[int, int] | None = None) -> list[Primitive]:
   """The run's primitives (subtask_<i>/, latest checkpoint each), ordered by sub-task.
   `controllers` {subtask: "PATH.py:NAME"}: scripted controllers (ScriptedPrimitive) in place of,
-  or in addition to, those sub-tasks' trained primitives."""
+  or in addition to, those sub-tasks' trained primitives. `checkpoints` {subtask: it}: those
+  sub-tasks' model_<it>.pt instead of their latest (e.g. 1: 0, a warm-started clone before PPO
+  went on)."""
   from l2r_warp.primitive import load_controller
 
   controllers = dict(controllers or {})
@@ -195,12 +198,13 @@ def load_primitives(run_dir: str, env: ReconfigEnv, controllers: dict[int, str] 
   dirs = _primitive_dirs(run_dir)
   if not dirs and not controllers:
     raise FileNotFoundError(f"no subtask_<i>/ directories with primitives in {run_dir}")
+  check_primitive_checkpoints(run_dir, checkpoints, controllers)
   prims = {}
   for d in dirs:
     k = int(d.rsplit("_", 1)[1])
     if k in controllers:
       continue
-    path = latest_checkpoint(d)
+    path = _primitive_checkpoint(d, checkpoints)
     if path is None:
       raise FileNotFoundError(f"no model_*.pt checkpoint in {d}")
     prims[k] = load_primitive(path, env, k)
@@ -213,13 +217,36 @@ def _primitive_dirs(run_dir: str) -> list[str]:
   return sorted(glob.glob(os.path.join(run_dir, "subtask_*")), key=lambda p: int(p.rsplit("_", 1)[1]))
 
 
-def primitives_joint_angles(run_dir: str, task, skip=()) -> str:
+def _primitive_checkpoint(d: str, checkpoints: dict[int, int] | None) -> str | None:
+  """subtask_<i>/'s checkpoint: model_<it>.pt where `checkpoints` names sub-task i, else its latest."""
+  k = int(d.rsplit("_", 1)[1])
+  return os.path.join(d, f"model_{checkpoints[k]}.pt") if checkpoints and k in checkpoints else latest_checkpoint(d)
+
+
+def check_primitive_checkpoints(run_dir: str, checkpoints: dict[int, int] | None, controllers=()) -> None:
+  """Refuses, naming the value: a checkpoint for a sub-task the run has no primitive of, one that a
+  scripted controller replaces, or an iteration the sub-task's directory does not hold."""
+  from l2r_warp.cli import checkpoint_iterations
+
+  for k, it in sorted((checkpoints or {}).items()):
+    d = os.path.join(run_dir, f"subtask_{k}")
+    if k in controllers:
+      raise ValueError(f"primitive checkpoint {k}={it}: a scripted controller replaces sub-task {k}'s primitive")
+    if not os.path.isdir(d):
+      raise ValueError(f"primitive checkpoint {k}={it}: {run_dir} has no subtask_{k}/ (it has "
+                       f"{[os.path.basename(x) for x in _primitive_dirs(run_dir)]})")
+    if not os.path.isfile(os.path.join(d, f"model_{it}.pt")):
+      raise ValueError(f"primitive checkpoint {k}={it}: {d} holds the iterations {checkpoint_iterations(d)}, not {it}")
+
+
+def primitives_joint_angles(run_dir: str, task, skip=(), checkpoints: dict[int, int] | None = None) -> str:
   """The `ObsParams.joint_angles` the run's primitives were trained with (the task's own if the
   run has none, e.g. scripted controllers only); a run whose primitives disagree is refused.
-  `skip`: sub-tasks whose primitive is not loaded (a scripted controller takes its place)."""
+  `skip`: sub-tasks whose primitive is not loaded (a scripted controller takes its place);
+  `checkpoints`: as load_primitives'."""
   modes = {}
   for d in _primitive_dirs(run_dir):
-    path = latest_checkpoint(d)
+    path = _primitive_checkpoint(d, checkpoints)
     if path is not None and int(d.rsplit("_", 1)[1]) not in skip:
       modes[path] = checkpoint_joint_angles(checkpoint_infos(path))
   if len(set(modes.values())) > 1:
@@ -535,20 +562,24 @@ def scheduler_train_cfg(num_choices: int, num_steps_per_env: int = 24, save_inte
 
 def make_scheduler_env(task, primitives_dir: str, num_envs: int, device=None, seed: int = 0, interval=None,
                        switch_penalty=None, start_subtask: int | None = None,
-                       controllers: dict[int, str] | None = None) -> SchedulerEnv:
+                       controllers: dict[int, str] | None = None,
+                       checkpoints: dict[int, int] | None = None) -> SchedulerEnv:
   """A SchedulerEnv over the whole map of `task` (an id or TaskSpec) with the K primitives of
   the run directory `primitives_dir` (subtask_<i>/model_*.pt), frozen. `start_subtask`: episodes
   start where that sub-task starts, in its primitive's configuration (default: the map's start).
-  `controllers`: scripted controllers in place of sub-tasks' primitives (load_primitives)."""
+  `controllers`: scripted controllers in place of sub-tasks' primitives, `checkpoints`: other
+  checkpoints than the latest (load_primitives)."""
   from l2r_warp.env import make_env
 
   if isinstance(task, str):
     from tasks import get_task
 
     task = get_task(task)
-  task = with_joint_angles(task, primitives_joint_angles(primitives_dir, task, skip=set(controllers or {})))
+  check_primitive_checkpoints(primitives_dir, checkpoints, set(controllers or {}))
+  task = with_joint_angles(task, primitives_joint_angles(primitives_dir, task, skip=set(controllers or {}),
+                                                        checkpoints=checkpoints))
   env = make_env(task, num_envs, device=device, seed=seed, subtask=start_subtask)
-  prims = load_primitives(primitives_dir, env, controllers)
+  prims = load_primitives(primitives_dir, env, controllers, checkpoints)
   initial = 0
   if start_subtask is not None:
     initial = primitive_index(prims, start_subtask)

@@ -6,6 +6,7 @@
   python scripts/evaluate.py ... --mode primitive --subtask 1 --start-subtask 1   # ... from its sub-task's start
   python scripts/evaluate.py ... --mode heuristic                  # the rule-based scheduler
   python scripts/evaluate.py ... --scheduler-checkpoint 15         # the scheduler's model_15.pt, not its latest
+  python scripts/evaluate.py ... --mode primitive --subtask 1 --primitive-checkpoint 1=0   # its model_0.pt, not its latest
   python scripts/evaluate.py ... --mode heuristic --controller 1=examples/fly_walk_scripted.py:flight_policy
                                    # a scripted controller in place of sub-task 1's primitive
   python scripts/compare.py --task car-leg-stairs --policy RUN     # all of them, as a table
@@ -64,6 +65,9 @@ def main(argv=None) -> int:
                  help="with --mode heuristic: how far ahead (m) it looks for the next sub-terrain (default: the task's)")
   p.add_argument("--scheduler-checkpoint", type=non_negative_int, default=None, metavar="IT",
                  help="with --mode hierarchy: load the scheduler's model_IT.pt instead of its latest checkpoint")
+  p.add_argument("--primitive-checkpoint", action="append", default=[], metavar="SUBTASK=IT",
+                 help="with --mode primitive or heuristic: that sub-task's model_IT.pt instead of its latest, e.g. 1=0 "
+                      "for a warm-started clone after PPO's first iteration (repeatable)")
   p.add_argument("--controller", action="append", default=[], metavar="SUBTASK=PATH.py:NAME",
                  help="a scripted controller (env, step) -> actions in [-1, 1] in place of that sub-task's primitive, "
                       "in its expert configuration (modes primitive and heuristic; repeatable)")
@@ -82,10 +86,19 @@ def main(argv=None) -> int:
     if int(k) in controllers:
       p.error(f"--controller: subtask {int(k)} is given twice")
     controllers[int(k)] = spec
+  checkpoints = {}
+  for c in args.primitive_checkpoint:
+    k, sep, it = c.partition("=")
+    if not (sep and k.strip().isdigit() and it.strip().isdigit()):
+      p.error(f"--primitive-checkpoint is given as SUBTASK=IT (integers >= 0), got {c!r}")
+    if int(k) in checkpoints:
+      p.error(f"--primitive-checkpoint: subtask {int(k)} is given twice")
+    checkpoints[int(k)] = int(it)
   try:
     results = evaluate(task, args.policy, args.mode, args.subtask, args.episodes, args.seeds, args.device, args.interval,
                        args.seconds, args.video, args.fps, start_subtask=args.start_subtask, lookahead=args.lookahead,
-                       controllers=controllers, scheduler_checkpoint=args.scheduler_checkpoint)
+                       controllers=controllers, scheduler_checkpoint=args.scheduler_checkpoint,
+                       primitive_checkpoints=checkpoints)
   except EvaluationError as err:
     p.error(str(err))
   write_json(results, args.json)

@@ -447,6 +447,30 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
     evaluate(narrow, str(rd), "hierarchy", scheduler_checkpoint=5, **kw)
   with pytest.raises(EvaluationError, match="scheduler_checkpoint 0 is the learned scheduler's: it needs mode hierarchy"):
     evaluate(narrow, str(rd), "heuristic", scheduler_checkpoint=0, **kw)
+  # --primitive-checkpoint: a later model of the lane primitive whose wheels get full throttle is
+  # what a primitive's evaluation loads by default; its earlier model, named, gives the same
+  # episodes as when it was the latest (a warm-started clone before PPO went on, say)
+  from l2r_warp.cli import checkpoint_iterations
+
+  first = checkpoint_iterations(rd / "subtask_1")[-1]
+  ref = evaluate(narrow, str(rd), "primitive", subtask=1, **kw)
+  ck = torch.load(rd / "subtask_1" / f"model_{first}.pt", map_location="cpu", weights_only=False)
+  sd = ck["actor_state_dict"]
+  w, b = [k for k in sd if k.startswith("mlp.") and k.endswith("weight")][-1], [k for k in sd if k.startswith("mlp.") and k.endswith("bias")][-1]
+  sd[w].zero_()
+  sd[b].fill_(1.0)
+  torch.save(ck, rd / "subtask_1" / f"model_{first + 9}.pt")
+  late = evaluate(narrow, str(rd), "primitive", subtask=1, **kw)
+  named = evaluate(narrow, str(rd), "primitive", subtask=1, primitive_checkpoints={1: first}, **kw)
+  assert named["primitive_checkpoints"] == {"1": f"model_{first}.pt"} and "primitive_checkpoints" not in late
+  assert all(named["seeds"][k]["S"] == ref["seeds"][k]["S"] for k in "01"), (named, ref)
+  assert all(late["seeds"][k]["S"] != ref["seeds"][k]["S"] for k in "01"), (late, ref)
+  for bad, msg in (({1: first + 5}, rf"primitive checkpoint 1={first + 5}: .* holds the iterations \[(.*, )?{first}, {first + 9}\], not {first + 5}"),
+                   ({3: 0}, r"primitive checkpoint 3=0: .* has no subtask_3/")):
+    with pytest.raises(EvaluationError, match=msg):
+      evaluate(narrow, str(rd), "primitive", subtask=1, primitive_checkpoints=bad, **kw)
+  with pytest.raises(EvaluationError, match="primitive_checkpoints .* need mode primitive or heuristic"):
+    evaluate(narrow, str(rd), "hierarchy", primitive_checkpoints={1: first}, **kw)
 
 
 def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
@@ -469,6 +493,12 @@ def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
                         "--policy", str(tmp_path), "--controller", "x.py:f", "--json", str(tmp_path / "e.json")],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "--controller is given as SUBTASK=PATH.py:NAME, got 'x.py:f'" in res.stderr, res.stderr
+  for flags, msg in ((["--primitive-checkpoint", "1"], "--primitive-checkpoint is given as SUBTASK=IT (integers >= 0), got '1'"),
+                     (["--primitive-checkpoint", "1=0", "--primitive-checkpoint", "1=3"], "subtask 1 is given twice")):
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), "--task", "car-leg-narrow",
+                          "--policy", str(tmp_path), *flags, "--json", str(tmp_path / "e.json")],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 2 and msg in res.stderr, res.stderr
   sys.path.insert(0, os.path.join(ROOT, "scripts"))
   from evaluate import main as evaluate_main
 

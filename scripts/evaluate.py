@@ -50,6 +50,20 @@ def add_rollout_args(p: argparse.ArgumentParser, policy_required: bool = True) -
   p.add_argument("--seconds", type=float, default=None, help="horizon to evaluate (default: the task's)")
 
 
+def subtask_entries(p: argparse.ArgumentParser, entries, flag: str, form: str, ok, value=str) -> dict:
+  """{SUBTASK: value(VALUE)} from a repeatable flag's SUBTASK=VALUE entries; p.error names an entry
+  that is not `form` (no "=", or `ok(SUBTASK stripped, VALUE)` false) and a sub-task given twice."""
+  out = {}
+  for c in entries:
+    k, sep, v = c.partition("=")
+    if not (sep and ok(k.strip(), v)):
+      p.error(f"{flag} is given as {form}, got {c!r}")
+    if int(k) in out:
+      p.error(f"{flag}: subtask {int(k)} is given twice")
+    out[int(k)] = value(v)
+  return out
+
+
 def main(argv=None) -> int:
   from l2r_warp.cli import non_negative_int, positive, resolve_task
   from l2r_warp.evaluation import MODES, EvaluationError, evaluate, write_json
@@ -78,22 +92,10 @@ def main(argv=None) -> int:
   p.add_argument("--fps", type=positive, default=25)
   args = p.parse_args(argv)
   task = resolve_task(p, args)
-  controllers = {}
-  for c in args.controller:
-    k, sep, spec = c.partition("=")
-    if not (sep and k.strip().lstrip("-").isdigit() and spec):
-      p.error(f"--controller is given as SUBTASK=PATH.py:NAME, got {c!r}")
-    if int(k) in controllers:
-      p.error(f"--controller: subtask {int(k)} is given twice")
-    controllers[int(k)] = spec
-  checkpoints = {}
-  for c in args.primitive_checkpoint:
-    k, sep, it = c.partition("=")
-    if not (sep and k.strip().isdigit() and it.strip().isdigit()):
-      p.error(f"--primitive-checkpoint is given as SUBTASK=IT (integers >= 0), got {c!r}")
-    if int(k) in checkpoints:
-      p.error(f"--primitive-checkpoint: subtask {int(k)} is given twice")
-    checkpoints[int(k)] = int(it)
+  controllers = subtask_entries(p, args.controller, "--controller", "SUBTASK=PATH.py:NAME",
+                                lambda k, v: k.lstrip("-").isdigit() and bool(v))
+  checkpoints = subtask_entries(p, args.primitive_checkpoint, "--primitive-checkpoint", "SUBTASK=IT (integers >= 0)",
+                                lambda k, v: k.isdigit() and v.strip().isdigit(), int)
   try:
     results = evaluate(task, args.policy, args.mode, args.subtask, args.episodes, args.seeds, args.device, args.interval,
                        args.seconds, args.video, args.fps, start_subtask=args.start_subtask, lookahead=args.lookahead,

@@ -190,9 +190,9 @@ def train_one(args, task, subtask: int, run_dir: str):
                              dagger=1 if args.init_dagger is None else args.init_dagger, seed=args.seed,
                              **({} if args.init_noise is None else {"noise": args.init_noise}),
                              **({} if args.init_updates is None else {"updates": args.init_updates}))
-    # what PPO then starts from: these defaults depend on --init-controller (WARM_START_*)
-    ppo = {"action_std": task.train.action_std if action_std is None else action_std,
-           "lr_schedule": runner.alg.schedule, "learning_rate": runner.alg.learning_rate}
+    # what PPO then starts from: these defaults depend on --init-controller (WARM_START_*), which
+    # also set action_std above
+    ppo = {"action_std": action_std, "lr_schedule": runner.alg.schedule, "learning_rate": runner.alg.learning_rate}
     fit.update(controller=args.init_controller, seconds=round(time.time() - t_fit, 1), ppo=ppo)
     print(f"[primitive] warm start from {args.init_controller}: {fit['samples']} samples in {fit['seconds']} s, "
           f"action RMSE {fit['action_rmse']:.3f} (per sample: median {fit['action_error_median']:.3f}, 99th "

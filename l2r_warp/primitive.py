@@ -503,6 +503,11 @@ def load_controller(spec: str):
   return fn
 
 
+def _chunked(fn, x: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+  """fn over x's leading dimension in chunks, concatenated (bounded peak memory on a GPU)."""
+  return torch.cat([fn(x[i:i + chunk]) for i in range(0, x.shape[0], chunk)]) if x.shape[0] else fn(x)
+
+
 def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates: int = 2000, dagger: int = 1,
                        value_rounds: int = 3, lr: float = 1e-3, batch_size: int = 4096, seed: int = 0,
                        noise: float = 0.2) -> dict:
@@ -601,7 +606,10 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
     Ok, Ak = torch.cat(O_all), torch.cat(A_all)
     fit(actor.mlp.parameters(), lambda i: bc_loss(Ok[i], Ak[i]), Ok.shape[0])
   # the critic: PPO's targets of the last round's rollout (round 0's if no DAgger round)
-  values = lambda o: critic(o).view(-1)  # noqa: E731
+  # no_grad passes over every sample go in chunks: one pass over 500 steps x 4096 worlds x 3 rounds
+  # left gigabytes in torch's cache, and the worlds' reset after it ran out of GPU memory on an
+  # H100 (RESULTS.md, session 39)
+  values = lambda o: _chunked(lambda c: critic(c).view(-1), o)  # noqa: E731
   out_layer = _last_linear(critic.mlp)
   Olast = O_all[-1]
   targets = None
@@ -612,7 +620,8 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
       out_layer.bias += (targets - v.reshape(-1)).mean()  # returns are in the hundreds: shift the bias at once
     fit(critic.mlp.parameters(), lambda i: ((values(Olast[i]) - targets[i]) ** 2).mean(), Olast.shape[0])
   with torch.no_grad():
-    err, free = action_err(Ok, Ak)
+    both = _chunked(lambda i: torch.cat(action_err(Ok[i], Ak[i]), -1), torch.arange(Ok.shape[0], device=Ok.device))
+    err, free = both.split(Ak.shape[-1], -1)
     k = free.sum().clamp(min=1.0)
     # each sample's RMS error over its free actuators: the median and the 99th percentile tell a
     # clone that is good almost everywhere (a few wild samples inflate the RMSE) from a poor one
@@ -626,5 +635,8 @@ def imitate_controller(alg: "MultiTailPPO", env, controller, steps: int, updates
     if targets is not None:
       out["value_rmse"] = (values(Olast) - targets).pow(2).mean().sqrt().item()
       out["value_target_std"] = targets.std().item() if targets.numel() > 1 else 0.0
+  del Ok, Ak, O_all, A_all, Olast, both, err, free, per
+  if torch.device(alg.device).type == "cuda":
+    torch.cuda.empty_cache()  # the simulator allocates from the same GPU, outside torch's cache
   env.reset()
   return out

@@ -539,6 +539,18 @@ def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
   assert fit["ppo"] == {"action_std": 0.2, "lr_schedule": "fixed", "learning_rate": 1e-5}, fit
 
 
+def test_chunked_passes_equal_one_pass():
+  """The warm start's no_grad passes over all samples go in chunks (a single pass over 6 M samples
+  ran the H100 out of memory, RESULTS.md session 39): chunked, the result is the one pass's."""
+  from l2r_warp.primitive import _chunked
+
+  x = torch.randn(10, 3)
+  fn = lambda c: torch.cat([c.sum(-1, keepdim=True), c * 2], -1)  # noqa: E731
+  for chunk in (1, 3, 10, 64):
+    assert torch.equal(_chunked(fn, x, chunk=chunk), fn(x))
+  assert _chunked(fn, x[:0]).shape == (0, 4)
+
+
 def test_max_iterations_0_saves_the_clone_before_any_ppo_update(tmp_path):
   """train/primitive.py --init-controller ... --max-iterations 0: the warm start alone. model_0.pt is
   the clone as the cloning left it: Adam has taken no PPO step (its state is empty), and its

@@ -18,4 +18,4 @@ from tasks import car_leg
 
 plane, stairs = car_leg.STAIRS.subtasks
 TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-legged-walker",
-                           subtasks=[plane, dataclasses.replace(stairs, expert=car_leg.LEGGED_WALKER, servo={})])
+                           subtasks=[plane, dataclasses.replace(stairs, expert=car_leg.LEGGED_WALKER, servo={}, warm_start=None)])

@@ -23,4 +23,4 @@ WALKER = Configuration("walker-roll-locked", {**car_leg.LEGGED_WALKER.locks, **R
 
 plane, stairs = car_leg.STAIRS.subtasks
 TASK = dataclasses.replace(car_leg.STAIRS, id="car-leg-stairs-roll-locked",
-                           subtasks=[plane, dataclasses.replace(stairs, expert=WALKER, servo={})])
+                           subtasks=[plane, dataclasses.replace(stairs, expert=WALKER, servo={}, warm_start=None)])

@@ -7,6 +7,7 @@ import dataclasses
 import math
 from typing import Mapping, Sequence
 
+from l2r_warp.cli import LR_SCHEDULES
 from l2r_warp.robot import Robot
 from l2r_warp.terrain import Map
 
@@ -210,6 +211,63 @@ class TerrainCurriculum:
 
 
 @dataclasses.dataclass(frozen=True)
+class WarmStart:
+  """How a sub-task's expert-configuration primitive is started (ours; the paper trains from
+  scratch): behaviour cloning of a scripted controller with DAgger rounds
+  (`l2r_warp.primitive.imitate_controller`), then PPO around the clone. A task declares it so that
+  `train/primitive.py --configuration expert` and `train/pipeline.py --configuration expert`
+  reproduce the task's primitives without a line of flags; a flag given on the command line
+  (`--init-controller`, `--init-steps`, ..., `--action-std`, `--entropy-coef`, `--no-curriculum`)
+  overrides the field, and `--no-warm-start` trains from scratch.
+
+  `controller`: "PATH.py:NAME", a callable (env, step) -> actions; a relative PATH is under the
+  repository root (examples/...). `configuration`: the name of the expert configuration the
+  controller drives; it must be the sub-task's (a task derived with another configuration, say by
+  dataclasses.replace, must then declare its own warm start or none). `steps`, `dagger`, `noise`,
+  `updates`: the cloning (control steps per world and round, DAgger rounds after the controller's
+  own, the executed actions' Gaussian noise std, Adam steps per round). Then PPO: `action_std`,
+  the std it explores at around the clone (the task's 1.0 is noise as large as the actions, which
+  crashed a lane clone within three iterations: RESULTS.md, session 37); `lr_schedule` and
+  `learning_rate` (None: the task's), its step (rsl-rl's adaptive one grows to ~1e-2 within an
+  iteration, which undid a drone clone in session 17 and a lane clone in session 38, hence a fixed
+  1e-5 unless a recipe says otherwise); `entropy_coef` (None: the task's); `curriculum`: False
+  trains on the task's map from the start where the sub-task declares a terrain curriculum (a
+  controller written for the full relief)."""
+
+  controller: str
+  configuration: str
+  steps: int = 200
+  dagger: int = 1
+  noise: float = 0.2
+  updates: int = 2000
+  action_std: float = 0.2
+  lr_schedule: str = "fixed"
+  learning_rate: float | None = 1e-5
+  entropy_coef: float | None = None
+  curriculum: bool = True
+
+  def __post_init__(self):
+    path, sep, name = self.controller.rpartition(":")
+    if not (sep and path.endswith(".py") and name):
+      raise ValueError(f"WarmStart.controller is given as PATH.py:NAME, got {self.controller!r}")
+    for field, v in (("steps", self.steps), ("updates", self.updates)):
+      if not (isinstance(v, int) and v > 0):
+        raise ValueError(f"WarmStart.{field} must be an integer > 0, got {v!r}")
+    if not (isinstance(self.dagger, int) and self.dagger >= 0):
+      raise ValueError(f"WarmStart.dagger must be an integer >= 0, got {self.dagger!r}")
+    if not self.noise >= 0.0:
+      raise ValueError(f"WarmStart.noise must be >= 0 (an action std), got {self.noise!r}")
+    if not self.action_std > 0.0:
+      raise ValueError(f"WarmStart.action_std must be > 0, got {self.action_std!r}")
+    if self.lr_schedule not in LR_SCHEDULES:
+      raise ValueError(f"WarmStart.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+    if self.learning_rate is not None and not self.learning_rate > 0.0:
+      raise ValueError(f"WarmStart.learning_rate must be > 0 or None (the task's), got {self.learning_rate!r}")
+    if self.entropy_coef is not None and not self.entropy_coef >= 0.0:
+      raise ValueError(f"WarmStart.entropy_coef must be >= 0 or None (the task's), got {self.entropy_coef!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class SubTask:
   """A sub-task starts on its sub-terrain: at `x` (default: where map segment `segment`
   begins, plus `offset`), with the domain expert's configuration for it. `curriculum`: how its
@@ -226,7 +284,8 @@ class SubTask:
   All four apply to a primitive's episodes only; a hierarchy's episodes start at the map's start
   as before. `servo`: joint name -> Servo, the actuators whose actions this sub-task's primitive
   gives as servo targets (in primitive training and evaluation, and in a hierarchy while this
-  primitive drives); the others stay motors."""
+  primitive drives); the others stay motors. `warm_start`: how its expert-configuration primitive
+  starts (WarmStart), or None: from scratch."""
 
   name: str
   expert: Configuration
@@ -239,6 +298,7 @@ class SubTask:
   start_y: float = 0.0
   start_joint_spread: Mapping[str, float] = dataclasses.field(default_factory=dict)
   servo: Mapping[str, Servo] = dataclasses.field(default_factory=dict)
+  warm_start: WarmStart | None = None
 
 
 START_POSES = ("configured", "model")
@@ -292,6 +352,10 @@ class TaskSpec:
       bad = sorted(set(st.expert.locks) - names)
       if bad:
         raise ValueError(f"task {self.id}: expert configuration {st.expert.name} locks unknown joints {bad}")
+      if st.warm_start is not None and st.warm_start.configuration != st.expert.name:
+        raise ValueError(f"task {self.id}: sub-task {st.name}'s warm start drives configuration "
+                         f"{st.warm_start.configuration!r}, but its expert configuration is {st.expert.name!r}; "
+                         f"declare a warm start for {st.expert.name!r} or warm_start=None")
 
   @property
   def max_episode_length(self) -> int:

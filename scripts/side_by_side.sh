@@ -12,7 +12,9 @@
 #   bash scripts/side_by_side.sh poll 540       # again until it prints "[side] done"
 #
 # Settings (environment): VARIANTS (';'-separated NAME:TASK:SUBTASK:FLAGS; NAME a plain word, TASK a
-# task id or file, FLAGS extra train/primitive.py flags), AB (working directory, default
+# task id or file, FLAGS extra train/primitive.py flags; each variant trains in the sub-task's expert
+# configuration, so a sub-task whose task declares a warm start starts from it first, uncounted in
+# SECONDS, unless FLAGS says --no-warm-start), AB (working directory, default
 # /tmp/l2r-side), NUM_ENVS (4096 per variant), EPISODES (256 per seed), SEEDS ("0 1 2"), EXTRA
 # (flags for both train/primitive.py and scripts/evaluate.py: --device), EVAL_EXTRA (flags for the
 # evaluation only, e.g. --seconds 1 for a CPU check), THRESHOLD (an S to count the episodes past, e.g. where a baseline stops; default

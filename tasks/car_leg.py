@@ -13,7 +13,7 @@ steps; the last flight repeats beyond L_map. Observed and simulated stairs are t
 
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
 from l2r_warp.task import (Configuration, ObsParams, Servo, SimParams, SubTask, TaskSpec, TerminationParams,
-                           TerrainCurriculum, TrainParams)
+                           TerrainCurriculum, TrainParams, WarmStart)
 from l2r_warp.terrain import Map, NarrowLane, Plane, Stairs
 
 TIRE_R = 0.2
@@ -95,13 +95,28 @@ def climber_servo() -> dict:
 
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
 
+# how the expert-configuration primitives start (train/primitive.py and train/pipeline.py with
+# --configuration expert; --no-warm-start trains from scratch): DAgger clones of the scripted
+# controllers in examples/, as pretrained/car-leg-stairs was trained (there on 8 CPU worlds,
+# --small, one PPO iteration; RESULTS.md, sessions 24-26). The climber's controller is written for
+# the full stairs, so its fine-tuning skips the curriculum.
+STAIRS_CAR_START = WarmStart("examples/car_leg_scripted.py:drive_to_riser", CAR.name, steps=400, dagger=4, noise=0.05,
+                             entropy_coef=0.005)
+CLIMBER_START = WarmStart("examples/car_leg_scripted.py:climb_stairs", WALKER.name, steps=300, dagger=3, noise=0.05,
+                          entropy_coef=0.005, curriculum=False)
+# the narrow lane's folded car: 500 steps are its 20-s horizon (from starts up to 100 m back, 300
+# steps barely reach the lane, so DAgger would label the approach without the lane); 16,000 Adam
+# steps a round cut the clone's 99th-percentile error from 0.78 to 0.34 (RESULTS.md, session 38)
+LANE_START = WarmStart("examples/car_leg_narrow_scripted.py:drive_centred", FOLDED.name, steps=500, dagger=2,
+                       noise=0.05, updates=16000)
+
 STAIRS = TaskSpec(
   id="car-leg-stairs",
   robot=robot(),
   map=Map([Plane(100.0), Stairs(0.5, 0.4, 30), Plane(60.0), Stairs(0.5, 0.4, 28)], x_start=0.0, x_end=260.0),
-  subtasks=[SubTask("plane", CAR, segment=0), SubTask("stairs", WALKER, segment=1, offset=STAIRS_OFFSET,
-                                                           start_spread=STAIRS_SPREAD, curriculum=STAIRS_CURRICULUM,
-                                                           servo=climber_servo())],
+  subtasks=[SubTask("plane", CAR, segment=0, warm_start=STAIRS_CAR_START),
+            SubTask("stairs", WALKER, segment=1, offset=STAIRS_OFFSET, start_spread=STAIRS_SPREAD,
+                    curriculum=STAIRS_CURRICULUM, servo=climber_servo(), warm_start=CLIMBER_START)],
   horizon=28.0,
   sim=SIM,
   # the state leaves the wheels' angles out: from the map's start they have turned ~500 rad by the
@@ -127,7 +142,7 @@ NARROW = TaskSpec(
   # examples/car_leg_narrow_scripted.py:drive_centred gets in from 30-45 m back and 4-7 m off
   # (tests/test_tasks.py) and 13 of 16 times from these starts; from near the mouth and far off no car gets in
   subtasks=[SubTask("plane", CAR, segment=0), SubTask("lane", FOLDED, segment=1, offset=-3.0, start_spread=97.0,
-                                                      start_y=6.0)],
+                                                      start_y=6.0, warm_start=LANE_START)],
   horizon=20.0,
   sim=SIM,
   # the wheels' angles stay out of the state, as on the stairs: by the lane (195 m from the map's

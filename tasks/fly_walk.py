@@ -20,7 +20,7 @@ import math
 from l2r_warp.media import GeomFluid
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
 from l2r_warp.task import (Configuration, RewardParams, SimParams, SubTask, TaskSpec, TerminationParams,
-                           TerrainCurriculum, TrainParams, ObsParams)
+                           TerrainCurriculum, TrainParams, ObsParams, WarmStart)
 from l2r_warp.terrain import Map, Mountain, Pit, Plane, Tunnel
 
 HUBS = {"h0": (1.0, 1.0), "h1": (-1.0, 1.0), "h2": (-1.0, -1.0), "h3": (1.0, -1.0)}
@@ -97,15 +97,27 @@ MOUNT_CURRICULUM = TerrainCurriculum(promote=30.0, demote=8.0, start=0.3, step=0
 # angles like 5.0 and -2.0 rad, and a clone that only took off from phase 0 read the phase as the
 # time since take-off (its rotor commands 0.24 off the controller's instead of 0.04, session 18).
 
+# how the expert-configuration primitives start (train/primitive.py and train/pipeline.py with
+# --configuration expert; --no-warm-start trains from scratch), as pretrained/fly-walk-mount was
+# trained (RESULTS.md, session 22): the walker a DAgger clone of the scripted trot, fine-tuned by
+# rsl-rl's adaptive step (90 iterations on 4096 worlds held it); the drone a clone of the scripted
+# flight at the full mountain, fine-tuned at a fixed 1e-5 (an adaptive step crashed every world of
+# a drone clone within two iterations, session 17; the committed one had one iteration, --small, 16
+# worlds)
+WALKER_START = WarmStart("examples/fly_walk_scripted.py:trot_feedback", WALKER.name, steps=120, dagger=2,
+                         action_std=0.3, lr_schedule="adaptive", learning_rate=None, entropy_coef=0.005)
+DRONE_START = WarmStart("examples/fly_walk_scripted.py:flight_policy", DRONE.name, steps=300, dagger=2, noise=0.05,
+                        entropy_coef=0.005, curriculum=False)
+
 MOUNT = TaskSpec(
   id="fly-walk-mount",
   robot=robot(),
   map=Map([Tunnel(50.0, 1.4), Plane(15.0), Mountain(60.0, 15.0), Plane(20.0), Tunnel(100.0, 1.4)],
           x_start=0.0, lead_segment=Tunnel(20.0, 1.4), x_end=600.0),
-  subtasks=[SubTask("tunnel", WALKER, segment=0),
+  subtasks=[SubTask("tunnel", WALKER, segment=0, warm_start=WALKER_START),
             SubTask("mount", DRONE, segment=1, offset=4.0, curriculum=MOUNT_CURRICULUM, start_spread=4.0,
-                    start_yaw=0.5, start_joint_spread={f"{h}_hub": 2 * math.pi for h in HUBS}),
-            SubTask("tunnel-2", WALKER, segment=4)],
+                    start_yaw=0.5, start_joint_spread={f"{h}_hub": 2 * math.pi for h in HUBS}, warm_start=DRONE_START),
+            SubTask("tunnel-2", WALKER, segment=4, warm_start=WALKER_START)],
   horizon=HORIZON,
   sim=SIM,
   train=TrainParams(learning_rate=3e-4, entropy_coef=0.04, eps_start=0.05, eps_end=0.01),

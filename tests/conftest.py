@@ -42,7 +42,7 @@ def car_before_first_riser(offset: float):
   start moved there, without spread, curriculum or random heading."""
   from tasks.car_leg import CAR
 
-  return _before_first_riser(offset, expert=CAR, servo={})
+  return _before_first_riser(offset, expert=CAR, servo={}, warm_start=None)
 
 
 def climber_before_first_riser(offset: float):

@@ -1,6 +1,7 @@
 """The multi-tail primitive: distributions, epsilon-greedy, staged optimisation, design credit
 assignment, and a two-iteration training run through train/primitive.py with ONNX export."""
 
+import dataclasses
 import json
 import math
 import os
@@ -434,10 +435,11 @@ def test_expert_configuration_trains_only_the_control_tail(tmp_path):
 
   cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--subtask", "1",
          "--num-envs", "4", "--max-iterations", "2", "--num-steps-per-env", "4", "--configuration", "expert",
-         "--device", "cpu", "--small", "--log-dir", str(tmp_path), "--run-name", "x"]
+         "--no-warm-start", "--device", "cpu", "--small", "--log-dir", str(tmp_path), "--run-name", "x"]
   res = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=900)
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   out = tmp_path / "car-leg-stairs" / "x" / "subtask_1"
+  assert not (out / "warm_start.json").exists() and "warm start" not in res.stdout  # --no-warm-start: from scratch
   env = make_env("car-leg-stairs", 2, device="cpu", subtask=1)
   mask, angles = env.configuration_tensors(env.task.subtasks[1].expert)  # the walker
   ckpt = torch.load(out / "model_1.pt", weights_only=False)
@@ -507,6 +509,17 @@ def test_primitive_train_cfg_refuses_a_bad_step_or_schedule():
   (["--init-controller", "nope.py:f", "--configuration", "expert"], "controller file 'nope.py' does not exist"),
   (["--init-controller", "examples/fly_walk_scripted.py:nope", "--configuration", "expert"], "no callable 'nope'"),
   (["--init-controller", "examples/fly_walk_scripted.py", "--configuration", "expert"], "PATH.py:NAME"),
+  (["--init-controller", "examples/fly_walk_scripted.py:trot_feedback", "--configuration", "expert", "--no-warm-start"],
+   "--no-warm-start trains from scratch and --init-controller warm-starts: pass one of them"),
+  (["--task", "car-leg-narrow", "--subtask", "1", "--configuration", "expert", "--no-warm-start", "--init-steps", "5"],
+   "--init-steps 5 needs --init-controller"),
+  (["--task", "car-leg-narrow", "--subtask", "1", "--init-dagger", "1"],
+   "--init-dagger 1 needs --init-controller, or a warm start the task declares for the sub-task (with "
+   "--configuration expert, not --resume)"),
+  (["--task", "car-leg-narrow", "--subtask", "0", "--configuration", "expert", "--max-iterations", "0"],
+   "--max-iterations 0 (the warm start alone) needs --init-controller"),
+  (["--task", "car-leg-narrow", "--all-subtasks", "--configuration", "expert", "--max-iterations", "0"],
+   "needs a warm start for every sub-task trained; car-leg-narrow declares none for sub-task 0 (plane)"),
 ])
 def test_train_primitive_rejects_bad_input(args, msg):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), *args], capture_output=True,
@@ -515,19 +528,26 @@ def test_train_primitive_rejects_bad_input(args, msg):
 
 
 def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
-  """train/primitive.py --init-controller without --action-std or --lr-schedule: PPO starts around
-  the clone at action std 0.2 (WARM_START_ACTION_STD), not the task's 1.0, and takes fixed steps of
-  1e-5 (WARM_START_LEARNING_RATE), not rsl-rl's adaptive ones, and says both; the checkpoint, after
-  one PPO update, holds 0.2 within 0.01 on every actuator and Adam's step is still 1e-5 (the
-  adaptive schedule moves it after every minibatch). (At 1.0, PPO crashed the lane clone within
-  three iterations, RESULTS.md session 37; one adaptive iteration undid it, session 38.)"""
+  """train/primitive.py --configuration expert on a sub-task whose task declares a warm start
+  (car-leg-narrow's lane: tasks/car_leg.py LANE_START), without --init-controller, --action-std or
+  --lr-schedule: the primitive starts from the declared clone, with the --init-* flags given over
+  the declaration's fields and the others (its noise 0.05) kept, and PPO starts around the clone at
+  action std 0.2, not the task's 1.0, and takes fixed steps of 1e-5, not rsl-rl's adaptive ones,
+  and says all three; the checkpoint, after one PPO update, holds 0.2 within 0.01 on every actuator
+  and Adam's step is still 1e-5 (the adaptive schedule moves it after every minibatch). (At 1.0,
+  PPO crashed the lane clone within three iterations, RESULTS.md session 37; one adaptive
+  iteration undid it, session 38.) warm_start.json records where the recipe came from and the
+  recipe as run."""
+  from tasks.car_leg import LANE_START
+
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-narrow",
-                        "--subtask", "1", "--configuration", "expert", "--init-controller",
-                        "examples/car_leg_narrow_scripted.py:drive_centred", "--init-steps", "4", "--init-dagger", "0",
-                        "--num-envs", "2", "--small", "--max-iterations", "1", "--num-steps-per-env", "2",
-                        "--device", "cpu", "--log-dir", str(tmp_path), "--run-name", "w"],
+                        "--subtask", "1", "--configuration", "expert", "--init-steps", "4", "--init-dagger", "0",
+                        "--init-updates", "50", "--num-envs", "2", "--small", "--max-iterations", "1",
+                        "--num-steps-per-env", "2", "--device", "cpu", "--log-dir", str(tmp_path), "--run-name", "w"],
                        capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), timeout=600)
   assert res.returncode == 0, res.stderr[-3000:]
+  assert (f"sub-task 1 (lane) starts from the warm start its task declares: a clone of {LANE_START.controller} (4 "
+          f"steps, 0 DAgger rounds, noise 0.05, 50 updates") in res.stdout, res.stdout[-3000:]
   assert "explores around the clone at action std 0.2" in res.stdout
   assert "fine-tunes the clone at a fixed step of 1e-05" in res.stdout
   ckpt = torch.load(tmp_path / "car-leg-narrow" / "w" / "subtask_1" / "model_0.pt", weights_only=False)
@@ -536,7 +556,47 @@ def test_a_warm_started_primitive_fine_tunes_at_a_small_action_std(tmp_path):
   steps = {g["lr"] for g in ckpt["optimizer_state_dict"]["param_groups"]}
   assert steps == {1e-5}, steps
   fit = json.loads((tmp_path / "car-leg-narrow" / "w" / "subtask_1" / "warm_start.json").read_text())
-  assert fit["ppo"] == {"action_std": 0.2, "lr_schedule": "fixed", "learning_rate": 1e-5}, fit
+  assert fit["ppo"] == {"action_std": 0.2, "lr_schedule": "fixed", "learning_rate": 1e-5, "entropy_coef": 0.02,
+                        "curriculum": True}, fit
+  assert fit["source"] == "task" and fit["controller"] == LANE_START.controller
+  assert fit["recipe"] == {**dataclasses.asdict(LANE_START), "steps": 4, "dagger": 0, "updates": 50}, fit["recipe"]
+  assert (fit["samples"], fit["noise"], fit["updates"]) == (8, 0.05, 50), fit
+
+
+def test_a_declared_warm_start_is_checked_and_follows_its_configuration():
+  """WarmStart (a sub-task's declared warm start) refuses bad values by name, and a task whose
+  sub-task's warm start drives another configuration than the sub-task's expert one (a variant
+  made by dataclasses.replace(..., expert=...) that kept the original's) is refused, naming both;
+  the registered tasks declare theirs for their own configurations, with controllers that load."""
+  from l2r_warp.primitive import load_controller
+  from l2r_warp.task import WarmStart
+  from tasks import get_task
+  from tasks.car_leg import CAR, CLIMBER_START, STAIRS
+
+  for kw, msg in (({"controller": "examples/car_leg_scripted.py"}, "PATH.py:NAME, got 'examples/car_leg_scripted.py'"),
+                  ({"steps": 0}, "WarmStart.steps must be an integer > 0, got 0"),
+                  ({"updates": 2.5}, "WarmStart.updates must be an integer > 0, got 2.5"),
+                  ({"dagger": -1}, "WarmStart.dagger must be an integer >= 0, got -1"),
+                  ({"noise": -0.1}, "WarmStart.noise must be >= 0 (an action std), got -0.1"),
+                  ({"action_std": 0.0}, "WarmStart.action_std must be > 0, got 0.0"),
+                  ({"lr_schedule": "cosine"}, "WarmStart.lr_schedule must be one of ('adaptive', 'fixed'), got 'cosine'"),
+                  ({"learning_rate": 0.0}, "WarmStart.learning_rate must be > 0 or None (the task's), got 0.0"),
+                  ({"entropy_coef": -1.0}, "WarmStart.entropy_coef must be >= 0 or None (the task's), got -1.0")):
+    with pytest.raises(ValueError, match=re.escape(msg)):
+      dataclasses.replace(CLIMBER_START, **kw)
+  plane, stairs = STAIRS.subtasks
+  with pytest.raises(ValueError, match=re.escape("sub-task stairs's warm start drives configuration 'stair-climber', "
+                                                 "but its expert configuration is 'car'")):
+    dataclasses.replace(STAIRS, id="stairs-by-car", subtasks=[plane, dataclasses.replace(stairs, expert=CAR)])
+  declared = 0
+  for tid in ("car-leg-stairs", "car-leg-narrow", "fly-walk-mount"):
+    for st in get_task(tid).subtasks:
+      if st.warm_start is not None:
+        declared += 1
+        assert st.warm_start.configuration == st.expert.name
+        path, _, name = st.warm_start.controller.rpartition(":")
+        assert callable(load_controller(f"{os.path.join(ROOT, path)}:{name}"))
+  assert declared == 6, declared
 
 
 def test_chunked_passes_equal_one_pass():

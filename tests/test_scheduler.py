@@ -481,6 +481,13 @@ def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--num-envs", "-1"],
                        capture_output=True, text=True, env=env, timeout=120)
   assert res.returncode == 2 and "positive integer" in res.stderr
+  # the pipeline checks the primitives' warm starts (the task's declared ones) before anything trains
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow",
+                        "--configuration", "expert", "--log-dir", str(tmp_path)],
+                       capture_output=True, text=True, env=dict(env, WORLD_SIZE="2"), timeout=120)
+  assert res.returncode == 2 and ("a warm start runs in one process (each torchrun rank would fit its own): not with "
+                                  "torchrun; car-leg-narrow's sub-tasks declare one, so pass --no-warm-start") in res.stderr, \
+      res.stderr
   for flags, msg in ((["--init", "heuristic", "--resume"], "--resume continues one"),
                      (["--init", "uniform", "--init-decisions", "3"], "needs --init heuristic (got uniform)"),
                      (["--resume", "--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic"),

@@ -6,6 +6,9 @@ the paper's comparison (scripts/compare.py: hierarchy vs heuristic vs each primi
 
   python train/pipeline.py --task car-leg-stairs --num-envs 4096 --max-iterations 500 --compare
   python train/pipeline.py --task fly-walk-mount --configuration expert --copy 2=0 --compare
+
+With --configuration expert, a primitive whose sub-task declares a warm start (SubTask.warm_start in
+the task file) starts from its clone of a scripted controller; --no-warm-start trains it from scratch.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ def main(argv=None) -> int:
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: primitives in the domain experts' configurations (an ablation of the design tails)")
   p.add_argument("--no-curriculum", action="store_true", help="see train/primitive.py")
+  p.add_argument("--no-warm-start", action="store_true",
+                 help="with --configuration expert: train every primitive from scratch, also where the task declares "
+                      "a warm start (SubTask.warm_start: a clone of a scripted controller, then PPO around it)")
   p.add_argument("--action-std", type=positive_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--small", action="store_true")
@@ -54,14 +60,15 @@ def main(argv=None) -> int:
   task = resolve_task(p, args)
   args.resume = False
   sched_cli.check_init_args(p, args, prefix="scheduler-")
+  import primitive as prim_cli
+
   try:
     copies = parse_copies(args.copy, len(task.subtasks), task.id)
   except ValueError as err:
     p.error(str(err))
-  import primitive as prim_cli
-
   run_dir = os.path.join(args.log_dir, task.id, args.run_name or time.strftime("%Y%m%d-%H%M%S"))
   trained = [i for i in range(len(task.subtasks)) if i not in copies]
+  prim_cli.check_init_flags(p, args, task, trained)
   # before anything trains: the scheduler's directory too (a copy's destination is replaced anyway)
   refuse_earlier_checkpoints(p, [os.path.join(run_dir, d) for d in [*(f"subtask_{i}" for i in trained), "scheduler"]])
   prim_cli.train_all(args, task, run_dir, trained)

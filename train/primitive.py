@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
   from l2r_warp.task import JOINT_ANGLE_MODES
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  add_common(p, iterations_help="PPO iterations (default 500); 0 with --init-controller: the warm start alone, "
+  add_common(p, iterations_help="PPO iterations (default 500); 0 with a warm start: the warm start alone, "
                                  "saved as model_0.pt (the clone before any PPO update, e.g. to evaluate it)")
   g = p.add_mutually_exclusive_group()
   g.add_argument("--subtask", type=int, default=None, help="sub-task index (default 0)")
@@ -38,36 +38,43 @@ def build_parser() -> argparse.ArgumentParser:
                  help="expert: every episode in the sub-task's domain-expert configuration, only the control "
                       "tail trains (the paper's manually-designed baseline); default: the design tails learn it")
   p.add_argument("--no-curriculum", action="store_true",
-                 help="train on the task's map from the start, also where the sub-task declares a terrain curriculum")
+                 help="train on the task's map from the start, also where the sub-task declares a terrain curriculum "
+                      "(a warm start may say so too)")
   p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-name")
   p.add_argument("--action-std", type=positive_float, default=None,
-                 help="the control tail's initial action std (default: the task's, 1.0, or 0.2 with "
-                      "--init-controller; actions are in [-1, 1]); with --resume, the resumed policy's std is reset "
+                 help="the control tail's initial action std (default: the task's, 1.0, or the warm start's, "
+                      "0.2 unless it says otherwise; actions are in [-1, 1]); with --resume, the resumed policy's std is reset "
                       "to it")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None,
-                 help="PPO's entropy coefficient (default: the task's, Tab. 6)")
+                 help="PPO's entropy coefficient (default: the warm start's, else the task's, Tab. 6)")
   p.add_argument("--learning-rate", type=positive_float, default=None,
-                 help="PPO's learning rate (default: the task's, 3e-4, or 1e-5 with --init-controller); design "
+                 help="PPO's learning rate (default: the task's, 3e-4, or the warm start's, 1e-5 unless it says "
+                      "otherwise); design "
                       "tails keep the task's")
   p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
                  help="rsl-rl's adaptive schedule grows the step 1.5x per minibatch while the KL is small (up to "
-                      "1e-2); fixed keeps --learning-rate (default: adaptive, or fixed at 1e-5 with --init-controller, "
-                      "which fine-tunes a clone gently)")
+                      "1e-2); fixed keeps --learning-rate (default: adaptive, or the warm start's, fixed at 1e-5 unless it "
+                      "says otherwise, which fine-tunes a clone gently)")
   p.add_argument("--init-controller", default=None, metavar="PATH.py:NAME",
                  help="with --configuration expert: start the control tail from behaviour cloning of a scripted "
                       "state-feedback controller NAME(env, step) -> actions (e.g. "
                       "examples/fly_walk_scripted.py:flight_policy) with DAgger rounds, and its critic from the "
-                      "clone's returns (not in the paper)")
+                      "clone's returns (not in the paper); default: the warm start the task declares for the "
+                      "sub-task (SubTask.warm_start), if any")
+  p.add_argument("--no-warm-start", action="store_true",
+                 help="train from scratch where the task declares a warm start (with --configuration expert)")
   p.add_argument("--init-steps", type=positive, default=None,
-                 help="with --init-controller: control steps per world and round (default 200)")
+                 help="with a warm start: control steps per world and round (default: the task's, or 200)")
   p.add_argument("--init-dagger", type=int, default=None, metavar="ROUNDS",
-                 help="with --init-controller: DAgger rounds after the controller's own (default 1; 0: plain cloning)")
+                 help="with a warm start: DAgger rounds after the controller's own (default: the task's, or 1; 0: "
+                      "plain cloning)")
   p.add_argument("--init-updates", type=positive, default=None, metavar="STEPS",
-                 help="with --init-controller: Adam steps of the behaviour cloning after each round, on minibatches "
-                      "of 4096 of all rounds' samples (default 2000)")
+                 help="with a warm start: Adam steps of the behaviour cloning after each round, on minibatches "
+                      "of 4096 of all rounds' samples (default: the task's, or 2000)")
   p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
-                 help="with --init-controller: std of the Gaussian noise (action units) added to the actions every "
-                      "round executes (default 0.2; DART-style, so the labels cover the states next to the path)")
+                 help="with a warm start: std of the Gaussian noise (action units) added to the actions every "
+                      "round executes (default: the task's, or 0.2; DART-style, so the labels cover the states next "
+                      "to the path)")
   p.add_argument("--joint-angles", choices=JOINT_ANGLE_MODES, default=None,
                  help="how the state observes hinges without limits (wheels, rotors): raw, q; sincos, (sin q, cos q); "
                       "omit, not at all "
@@ -77,45 +84,95 @@ def build_parser() -> argparse.ArgumentParser:
   return p
 
 
-# a warm-started primitive's action std unless --action-std is given: the task's (1.0) is noise as
-# large as the actions, which PPO turned into crashes within three iterations of a lane clone
-# (RESULTS.md, session 37); the stairs climber's and the flight's clones fine-tune at 0.2-0.3
-WARM_START_ACTION_STD = 0.2
-# and its PPO step unless --lr-schedule / --learning-rate are given: rsl-rl's adaptive schedule grows
-# Adam's step to ~1e-2 within one iteration, which undid a drone clone (session 17) and a lane clone
-# (session 38: from one clone, 6 of 8 episodes got into the lane after a fixed-step iteration, none
-# after an adaptive one)
-WARM_START_LR_SCHEDULE, WARM_START_LEARNING_RATE = "fixed", 1e-5
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+INIT_FLAGS = (("steps", "init_steps", "--init-steps"), ("dagger", "init_dagger", "--init-dagger"),
+              ("noise", "init_noise", "--init-noise"), ("updates", "init_updates", "--init-updates"))
 
 
-def check_init_flags(p: argparse.ArgumentParser, args) -> None:
-  """--init-controller starts a new expert-configuration primitive: not with --resume or a learned design."""
-  if args.init_controller is None:
-    for flag, v in (("--init-steps", args.init_steps), ("--init-dagger", args.init_dagger),
-                    ("--init-updates", args.init_updates), ("--init-noise", args.init_noise)):
-      if v is not None:
-        p.error(f"{flag} {v} needs --init-controller")
-    if args.max_iterations == 0:
-      p.error("--max-iterations 0 (the warm start alone) needs --init-controller; without it, give a positive "
-              "integer")
-    return
-  if args.init_dagger is not None and args.init_dagger < 0:
-    p.error(f"--init-dagger must be >= 0, got {args.init_dagger}")
-  if args.configuration != "expert":
-    p.error(f"--init-controller needs --configuration expert (the controller drives a fixed configuration), "
-            f"got --configuration {args.configuration}")
-  if args.resume:
-    p.error("--init-controller starts a new primitive and --resume continues one: pass one of them")
-  if args.all_subtasks:
-    p.error("--init-controller drives one sub-task's configuration: pass --subtask, not --all-subtasks")
-  if int(os.environ.get("WORLD_SIZE", "1")) > 1:
-    p.error("--init-controller runs in one process (each torchrun rank would fit its own): not with torchrun")
+def warm_start_for(args, task, subtask: int):
+  """(WarmStart, source) for sub-task `subtask`'s primitive in this run, or (None, None): from
+  --init-controller if given, else the sub-task's declared one (SubTask.warm_start, source "task"),
+  with the --init-* flags over its fields; none with --no-warm-start, a learned design or --resume
+  (a resumed primitive continues as it was trained; the warm start's PPO settings are not re-applied)."""
+  import dataclasses
+
+  from l2r_warp.task import WarmStart
+
+  if (getattr(args, "no_warm_start", False) or getattr(args, "configuration", "learned") != "expert"
+      or getattr(args, "resume", False)):
+    return None, None
+  st = task.subtasks[subtask]
+  controller = getattr(args, "init_controller", None)
+  if controller is not None:
+    ws, source = WarmStart(controller, st.expert.name), "--init-controller"
+  elif st.warm_start is not None:
+    ws, source = st.warm_start, "task"
+  else:
+    return None, None
+  over = {field: getattr(args, a) for field, a, _ in INIT_FLAGS if getattr(args, a, None) is not None}
+  return dataclasses.replace(ws, **over), source
+
+
+def controller_of(ws, source: str):
+  """The warm start's controller: --init-controller's path is the caller's, a task's is under the repository root."""
   from l2r_warp.primitive import load_controller
 
-  try:
-    load_controller(args.init_controller)
-  except ValueError as e:
-    p.error(f"--init-controller: {e}")
+  path, _, name = ws.controller.rpartition(":")
+  if source == "task" and not os.path.isabs(path):
+    path = os.path.normpath(os.path.join(ROOT, path))
+  return load_controller(f"{path}:{name}")
+
+
+def check_init_flags(p: argparse.ArgumentParser, args, task, subtasks) -> None:
+  """--init-controller starts a new expert-configuration primitive: not with --resume or a learned
+  design; the --init-* flags and --max-iterations 0 need a warm start (the flag's or the task's) for
+  the sub-tasks trained; every warm start's controller must load."""
+  controller = getattr(args, "init_controller", None)
+  if getattr(args, "no_warm_start", False) and controller is not None:
+    p.error("--no-warm-start trains from scratch and --init-controller warm-starts: pass one of them")
+  if getattr(args, "init_dagger", None) is not None and args.init_dagger < 0:
+    p.error(f"--init-dagger must be >= 0, got {args.init_dagger}")
+  if controller is not None:
+    if args.configuration != "expert":
+      p.error(f"--init-controller needs --configuration expert (the controller drives a fixed configuration), "
+              f"got --configuration {args.configuration}")
+    if args.resume:
+      p.error("--init-controller starts a new primitive and --resume continues one: pass one of them")
+    if getattr(args, "all_subtasks", False):
+      p.error("--init-controller drives one sub-task's configuration: pass --subtask, not --all-subtasks")
+    from l2r_warp.primitive import load_controller
+
+    try:
+      load_controller(controller)
+    except ValueError as e:
+      p.error(f"--init-controller: {e}")
+  starts = {i: warm_start_for(args, task, i) for i in subtasks}
+  if not any(ws for ws, _ in starts.values()):
+    why = ("" if getattr(args, "configuration", "learned") == "expert" and not getattr(args, "resume", False) else
+           ", or a warm start the task declares for the sub-task (with --configuration expert, not --resume)")
+    for _, a, flag in INIT_FLAGS:
+      if getattr(args, a, None) is not None:
+        p.error(f"{flag} {getattr(args, a)} needs --init-controller{why}")
+    if args.max_iterations == 0:
+      p.error(f"--max-iterations 0 (the warm start alone) needs --init-controller{why}; without it, give a positive "
+              f"integer")
+    return
+  if args.max_iterations == 0:
+    bare = [f"{i} ({task.subtasks[i].name})" for i, (ws, _) in starts.items() if ws is None]
+    if bare:
+      p.error(f"--max-iterations 0 (the warm start alone) needs a warm start for every sub-task trained; "
+              f"{task.id} declares none for sub-task {', '.join(bare)}")
+  if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+    p.error("a warm start runs in one process (each torchrun rank would fit its own): not with torchrun"
+            + ("" if controller else f"; {task.id}'s sub-tasks declare one, so pass --no-warm-start to train them "
+                                      "from scratch"))
+  for i, (ws, source) in starts.items():
+    if source == "task":
+      try:
+        controller_of(ws, source)
+      except ValueError as e:
+        p.error(f"{task.id} sub-task {i} ({task.subtasks[i].name}) declares a warm start whose controller does "
+                f"not load: {e}")
 
 
 def train_one(args, task, subtask: int, run_dir: str):
@@ -140,24 +197,37 @@ def train_one(args, task, subtask: int, run_dir: str):
     mode = resumed
   if mode is not None:
     task = with_joint_angles(task, mode)
+  ws, source = warm_start_for(args, task, subtask)
+  st = task.subtasks[subtask]
+  if rank == 0 and ws is not None and source == "task":
+    print(f"[primitive] sub-task {subtask} ({st.name}) starts from the warm start its task declares: a clone of "
+          f"{ws.controller} ({ws.steps} steps, {ws.dagger} DAgger rounds, noise {ws.noise:g}, {ws.updates} updates; "
+          f"--no-warm-start trains from scratch, --init-* flags override)")
+  elif rank == 0 and st.warm_start is not None and getattr(args, "configuration", "learned") != "expert":
+    print(f"[primitive] sub-task {subtask} ({st.name}) has a declared warm start ({st.warm_start.controller}) for its "
+          f"expert configuration; with --configuration learned it trains from scratch")
+  curriculum = not getattr(args, "no_curriculum", False) and (ws is None or ws.curriculum)
   env = make_env(task, num_envs, device=device, seed=args.seed + 1000 * subtask + 7919 * rank, subtask=subtask,
-                 curriculum=not getattr(args, "no_curriculum", False))
+                 curriculum=curriculum)
   hidden = dict(control_hidden=(256, 256), design_hidden=(128, 128)) if args.small else {}
-  action_std = getattr(args, "action_std", None)
-  if action_std is None and getattr(args, "init_controller", None):
-    action_std = WARM_START_ACTION_STD
-    print(f"[primitive] PPO explores around the clone at action std {action_std} (--action-std sets another; "
-          f"at the task's {task.train.action_std} PPO undid a lane clone: RESULTS.md, session 37)")
+  action_std, entropy_coef = getattr(args, "action_std", None), getattr(args, "entropy_coef", None)
   learning_rate, lr_schedule = getattr(args, "learning_rate", None), getattr(args, "lr_schedule", None)
-  if getattr(args, "init_controller", None) and lr_schedule is None:
-    lr_schedule = WARM_START_LR_SCHEDULE
-    learning_rate = WARM_START_LEARNING_RATE if learning_rate is None else learning_rate
-    print(f"[primitive] PPO fine-tunes the clone at a {lr_schedule} step of {learning_rate:g} (--lr-schedule adaptive "
-          f"or --learning-rate set others; rsl-rl's adaptive step undid a lane clone in one iteration: RESULTS.md, "
-          f"session 38)")
+  if ws is not None:  # what the command line leaves open, the warm start sets
+    if action_std is None:
+      action_std = ws.action_std
+      print(f"[primitive] PPO explores around the clone at action std {action_std} (--action-std sets another; "
+            f"at the task's {task.train.action_std} PPO undid a lane clone: RESULTS.md, session 37)")
+    if lr_schedule is None:
+      lr_schedule = ws.lr_schedule
+      learning_rate = ws.learning_rate if learning_rate is None else learning_rate
+      step = task.train.learning_rate if learning_rate is None else learning_rate
+      print(f"[primitive] PPO fine-tunes the clone at a {lr_schedule} step of {step:g} (--lr-schedule and "
+            f"--learning-rate set others; rsl-rl's adaptive step undid a lane clone in one iteration: RESULTS.md, "
+            f"session 38)")
+    entropy_coef = ws.entropy_coef if entropy_coef is None else entropy_coef
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
-                            action_std=action_std, entropy_coef=getattr(args, "entropy_coef", None),
+                            action_std=action_std, entropy_coef=entropy_coef,
                             learning_rate=learning_rate, lr_schedule=lr_schedule or "adaptive", **hidden)
   if getattr(args, "stage_opt_start_steps", None):
     cfg["algorithm"]["stage_opt_start_steps"] = args.stage_opt_start_steps
@@ -181,20 +251,21 @@ def train_one(args, task, subtask: int, run_dir: str):
             f"{args.action_std}")
   if getattr(args, "learning_rate", None) is not None:  # also over a resumed optimizer's step
     set_learning_rate(runner.alg, args.learning_rate)
-  if getattr(args, "init_controller", None):
+  if ws is not None:
+    import dataclasses
+
     from l2r_warp.evaluation import write_json
-    from l2r_warp.primitive import imitate_controller, load_controller
+    from l2r_warp.primitive import imitate_controller
 
     t_fit = time.time()
-    fit = imitate_controller(runner.alg, env, load_controller(args.init_controller), args.init_steps or 200,
-                             dagger=1 if args.init_dagger is None else args.init_dagger, seed=args.seed,
-                             **({} if args.init_noise is None else {"noise": args.init_noise}),
-                             **({} if args.init_updates is None else {"updates": args.init_updates}))
-    # what PPO then starts from: these defaults depend on --init-controller (WARM_START_*), which
-    # also set action_std above
-    ppo = {"action_std": action_std, "lr_schedule": runner.alg.schedule, "learning_rate": runner.alg.learning_rate}
-    fit.update(controller=args.init_controller, seconds=round(time.time() - t_fit, 1), ppo=ppo)
-    print(f"[primitive] warm start from {args.init_controller}: {fit['samples']} samples in {fit['seconds']} s, "
+    fit = imitate_controller(runner.alg, env, controller_of(ws, source), ws.steps, dagger=ws.dagger, seed=args.seed,
+                             noise=ws.noise, updates=ws.updates)
+    # what PPO then starts from: the warm start's settings where the command line gives none
+    ppo = {"action_std": action_std, "lr_schedule": runner.alg.schedule, "learning_rate": runner.alg.learning_rate,
+           "entropy_coef": runner.alg.entropy_coef, "curriculum": curriculum}
+    fit.update(controller=ws.controller, source=source, recipe=dataclasses.asdict(ws),
+               seconds=round(time.time() - t_fit, 1), ppo=ppo)
+    print(f"[primitive] warm start from {ws.controller}: {fit['samples']} samples in {fit['seconds']} s, "
           f"action RMSE {fit['action_rmse']:.3f} (per sample: median {fit['action_error_median']:.3f}, 99th "
           f"percentile {fit['action_error_p99']:.3f}; actions' RMS {fit['action_rms']:.3f}), critic RMSE "
           f"{fit.get('value_rmse', float('nan')):.2f} (targets' std {fit.get('value_target_std', float('nan')):.2f}); "
@@ -231,10 +302,10 @@ def main(argv=None) -> int:
     parser.error("--resume needs --run-name (the run to continue)")
   if args.gpus is not None and not args.all_subtasks:
     parser.error("--gpus goes with --all-subtasks")
-  check_init_flags(parser, args)
+  subtasks = range(K) if args.all_subtasks else [args.subtask or 0]
+  check_init_flags(parser, args, task, subtasks)
   run_name = args.run_name or time.strftime("%Y%m%d-%H%M%S")
   run_dir = os.path.join(args.log_dir, task.id, run_name)
-  subtasks = range(K) if args.all_subtasks else [args.subtask or 0]
   if not args.resume:
     refuse_earlier_checkpoints(parser, [os.path.join(run_dir, f"subtask_{i}") for i in subtasks])
   if args.gpus:

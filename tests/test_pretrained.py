@@ -1,8 +1,8 @@
-"""The checkpoints under pretrained/ (RESULTS.md, sessions 22 and 26) load with the repository's own
+"""The checkpoints under pretrained/ (RESULTS.md, sessions 22, 26 and 39) load with the repository's own
 tools and behave as their README says: each primitive is its sub-task's expert configuration, the
 fly-walk-mount hierarchy keeps the walker in the tunnel and walks, its ONNX export matches torch,
 the car-leg-stairs car drives to the first riser and stays there, and its stair climber climbs
-after the car hands over."""
+after the car hands over, and the car-leg-narrow lane primitive gets into the lane from the map's start."""
 
 import math
 import os
@@ -150,3 +150,25 @@ def test_pretrained_car_leg_stairs_climber_climbs_from_the_cars_hand_over():
   assert after is not None and t - after == 8, (after, t)
   assert q[0].item() - x_start > 1.0 and q[2].item() - z_switch > 0.8, (q[0].item() - x_start, q[2].item() - z_switch)
   assert (1 - 2 * (q[4] ** 2 + q[5] ** 2)).item() > math.cos(math.radians(45))
+
+
+def test_pretrained_car_leg_narrow_lane_primitive_gets_into_the_lane_from_the_maps_start():
+  """pretrained/car-leg-narrow/subtask_1 (RESULTS.md, session 39): the folded car trained by the
+  task's declared warm start (tasks/car_leg.py LANE_START, a DAgger clone of
+  examples/car_leg_narrow_scripted.py:drive_centred) and 20 PPO iterations at a fixed 1e-5 step.
+  From the map's start (95 m before the lane, random heading within 18 deg), over the task's 20-s
+  horizon, every policy that stops at the lane's mouth scores S <= 0.4975 (the car, the heuristic,
+  the session-38 hierarchy; RESULTS.md, session 38), and its teacher 0.660. Measured on the CPU (8
+  worlds, seed 0): 7 of 8 get in, median S 0.691 (on the H100, 192 episodes: 145 in, 0.6905). So:
+  its expert configuration, at least 6 of 8 episodes above S 0.55, and a median above 0.6."""
+  from l2r_warp.evaluation import evaluate
+  from tasks.car_leg import FOLDED
+
+  task = get_task("car-leg-narrow")
+  run = os.path.join(os.path.dirname(ROOT), "car-leg-narrow")
+  fixed = torch.load(latest_checkpoint(os.path.join(run, "subtask_1")), map_location="cpu", weights_only=False)["fixed_design"]
+  locked = {n: a for n, m, a in zip(task.robot.lockable, fixed["mask"], fixed["angles"]) if m > 0.5}
+  assert sorted(locked) == sorted(FOLDED.locks) and all(abs(a - FOLDED.locks[n]) < 1e-6 for n, a in locked.items())
+  res = evaluate(task, run, "primitive", subtask=1, episodes=8, seeds=(0,), device="cpu")
+  S = res["seeds"]["0"]["S"]
+  assert sum(s > 0.55 for s in S) >= 6 and res["median_S"] > 0.6, sorted(S)

@@ -317,7 +317,8 @@ def test_resume_continues_the_run(tmp_path):
   """--resume loads the latest checkpoint and goes on from the next iteration; run.json then
   counts the iterations and env steps of both parts (each at its own number of worlds: 4, then
   2), sums their wall-clock and lists the first part's command. A compact copy of the run
-  (scripts/compact_checkpoint.py) holds the same primitive and resumes as well."""
+  (scripts/compact_checkpoint.py) holds the same primitive and resumes as well, and without step
+  flags PPO goes on at the step schedule the checkpoint was trained with."""
   env = dict(os.environ, PYTHONPATH=ROOT)
   cmd = [sys.executable, os.path.join(ROOT, "train", "primitive.py"), "--task", "car-leg-stairs", "--num-envs", "4",
          "--num-steps-per-env", "4", "--max-iterations", "1", "--device", "cpu", "--small", "--log-dir", str(tmp_path),
@@ -401,6 +402,9 @@ def test_resume_continues_the_run(tmp_path):
   assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
   third = torch.load(small / "model_2.pt", map_location="cpu", weights_only=False)
   assert third["iter"] == 2 and "optimizer_state_dict" in third and not third.get("compact")
+  # without step flags it goes on as model_1 was trained (fixed at 1e-4), not at the task's adaptive 3e-4
+  assert "--resume: PPO goes on at a fixed step of 0.0001 and entropy coefficient 0.02" in res.stdout, res.stdout[-3000:]
+  assert [g["lr"] for g in third["optimizer_state_dict"]["param_groups"]] == [1e-4]
   third_info = json.loads((small / "run.json").read_text())
   assert third_info["iterations"] == 3 and third_info["env_steps"] == 16 + 8 + 16
   assert third_info["prior_commands"] == [first["command"], both["command"]]

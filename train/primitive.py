@@ -46,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "0.2 unless it says otherwise; actions are in [-1, 1]); with --resume, the resumed policy's std is reset "
                       "to it")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None,
-                 help="PPO's entropy coefficient (default: the warm start's, else the task's, Tab. 6)")
+                 help="PPO's entropy coefficient (default: the warm start's, else the task's, Tab. 6; with --resume "
+                      "the checkpoint's)")
   p.add_argument("--learning-rate", type=positive_float, default=None,
                  help="PPO's learning rate (default: the task's, 3e-4, or the warm start's, 1e-5 unless it says "
                       "otherwise); design "
@@ -54,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
                  help="rsl-rl's adaptive schedule grows the step 1.5x per minibatch while the KL is small (up to "
                       "1e-2); fixed keeps --learning-rate (default: adaptive, or the warm start's, fixed at 1e-5 unless it "
-                      "says otherwise, which fine-tunes a clone gently)")
+                      "says otherwise, which fine-tunes a clone gently; with --resume the checkpoint's, with its step)")
   p.add_argument("--init-controller", default=None, metavar="PATH.py:NAME",
                  help="with --configuration expert: start the control tail from behaviour cloning of a scripted "
                       "state-feedback controller NAME(env, step) -> actions (e.g. "
@@ -93,7 +94,7 @@ def warm_start_for(args, task, subtask: int):
   """(WarmStart, source) for sub-task `subtask`'s primitive in this run, or (None, None): from
   --init-controller if given, else the sub-task's declared one (SubTask.warm_start, source "task"),
   with the --init-* flags over its fields; none with --no-warm-start, a learned design or --resume
-  (a resumed primitive continues as it was trained; the warm start's PPO settings are not re-applied)."""
+  (a resumed primitive continues as it was trained: train_one takes its checkpoint's PPO step and entropy)."""
   import dataclasses
 
   from l2r_warp.task import WarmStart
@@ -225,6 +226,16 @@ def train_one(args, task, subtask: int, run_dir: str):
             f"--learning-rate set others; rsl-rl's adaptive step undid a lane clone in one iteration: RESULTS.md, "
             f"session 38)")
     entropy_coef = ws.entropy_coef if entropy_coef is None else entropy_coef
+  if last is not None:  # a resumed primitive keeps the PPO step and entropy it was trained with, unless flags say
+    trained = (checkpoint_infos(last).get("train_cfg") or {}).get("algorithm") or {}
+    if lr_schedule is None and trained.get("schedule") is not None:
+      lr_schedule = trained["schedule"]
+      learning_rate = trained.get("learning_rate") if learning_rate is None else learning_rate
+    entropy_coef = trained.get("entropy_coef") if entropy_coef is None else entropy_coef
+    print(f"[primitive] --resume: PPO goes on at a {lr_schedule or 'adaptive'} step of "
+          f"{task.train.learning_rate if learning_rate is None else learning_rate:g} and entropy coefficient "
+          f"{task.train.entropy_coef if entropy_coef is None else entropy_coef:g}, as {os.path.basename(last)} was "
+          f"trained (--lr-schedule, --learning-rate and --entropy-coef set others)")
   cfg = primitive_train_cfg(task, eps_greedy=not args.no_eps_greedy, stage_opt=not args.no_stage_opt,
                             num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             action_std=action_std, entropy_coef=entropy_coef,

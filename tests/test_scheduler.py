@@ -258,6 +258,29 @@ def test_warm_start_rollout_explores_but_labels_with_the_rule():
     heuristic_rollout(s, 1, explore=1.5)
 
 
+def test_tiny_expert_pipeline_runs_the_tasks_declared_warm_start(tmp_path):
+  """train/pipeline.py --configuration expert on car-leg-narrow: the lane primitive starts from the
+  warm start the task declares (LANE_START; --init-* shrink it for the CPU, its noise is kept),
+  the car, which declares none, from scratch; then the scheduler over both. --no-warm-start is the
+  pipeline's way out, and an --init-* flag without any warm start is refused by name."""
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  run = [sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow", "--num-envs", "2",
+         "--max-iterations", "1", "--num-steps-per-env", "2", "--interval", "3", "--device", "cpu", "--small",
+         "--configuration", "expert", "--init-steps", "3", "--init-dagger", "0", "--init-updates", "5",
+         "--scheduler-init", "uniform", "--log-dir", str(tmp_path), "--run-name", "x"]
+  res = subprocess.run(run, capture_output=True, text=True, env=env, timeout=900)
+  assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+  assert "sub-task 1 (lane) starts from the warm start its task declares" in res.stdout
+  rd = tmp_path / "car-leg-narrow" / "x"
+  fit = json.loads((rd / "subtask_1" / "warm_start.json").read_text())
+  assert fit["source"] == "task" and (fit["steps"], fit["dagger"], fit["updates"], fit["noise"]) == (3, 0, 5, 0.05), fit
+  assert not (rd / "subtask_0" / "warm_start.json").exists() and (rd / "scheduler" / "model_0.pt").exists()
+  res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--task", "car-leg-narrow",
+                        "--init-steps", "3"], capture_output=True, text=True, env=env, timeout=120)
+  assert res.returncode == 2 and ("--init-steps 3 needs a warm start the task declares for the sub-task (with "
+                                  "--configuration expert, not --resume)") in res.stderr, res.stderr
+
+
 def test_tiny_pipeline_and_evaluation(tmp_path):
   import numpy as np
 

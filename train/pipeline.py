@@ -32,7 +32,10 @@ def main(argv=None) -> int:
   p.add_argument("--scheduler-max-seconds", type=positive_float, default=None,
                  help="time budget of the scheduler's training (default: --max-seconds, which bounds each primitive)")
   p.add_argument("--interval", type=positive, default=None)
+  import primitive as prim_cli
   import scheduler as sched_cli
+
+  prim_cli.add_warm_start_args(p)  # with --configuration expert, over each sub-task's declared warm start
 
   sched_cli.add_init_args(p, prefix="scheduler-")
   sched_cli.add_ppo_args(p, prefix="scheduler-")
@@ -43,9 +46,6 @@ def main(argv=None) -> int:
   p.add_argument("--configuration", choices=["learned", "expert"], default="learned",
                  help="expert: primitives in the domain experts' configurations (an ablation of the design tails)")
   p.add_argument("--no-curriculum", action="store_true", help="see train/primitive.py")
-  p.add_argument("--no-warm-start", action="store_true",
-                 help="with --configuration expert: train every primitive from scratch, also where the task declares "
-                      "a warm start (SubTask.warm_start: a clone of a scripted controller, then PPO around it)")
   p.add_argument("--action-std", type=positive_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--entropy-coef", type=non_negative_float, default=None, help="primitives: see train/primitive.py")
   p.add_argument("--small", action="store_true")
@@ -60,8 +60,6 @@ def main(argv=None) -> int:
   task = resolve_task(p, args)
   args.resume = False
   sched_cli.check_init_args(p, args, prefix="scheduler-")
-  import primitive as prim_cli
-
   try:
     copies = parse_copies(args.copy, len(task.subtasks), task.id)
   except ValueError as err:

@@ -17,6 +17,26 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
+def add_warm_start_args(p: argparse.ArgumentParser) -> None:
+  """--no-warm-start and the --init-* fields over a warm start's (train/primitive.py, train/pipeline.py)."""
+  from l2r_warp.cli import non_negative_float, positive
+
+  p.add_argument("--no-warm-start", action="store_true",
+                 help="train from scratch where the task declares a warm start (with --configuration expert)")
+  p.add_argument("--init-steps", type=positive, default=None,
+                 help="with a warm start: control steps per world and round (default: the task's, or 200)")
+  p.add_argument("--init-dagger", type=int, default=None, metavar="ROUNDS",
+                 help="with a warm start: DAgger rounds after the controller's own (default: the task's, or 1; 0: "
+                      "plain cloning)")
+  p.add_argument("--init-updates", type=positive, default=None, metavar="STEPS",
+                 help="with a warm start: Adam steps of the behaviour cloning after each round, on minibatches "
+                      "of 4096 of all rounds' samples (default: the task's, or 2000)")
+  p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
+                 help="with a warm start: std of the Gaussian noise (action units) added to the actions every "
+                      "round executes (default: the task's, or 0.2; DART-style, so the labels cover the states next "
+                      "to the path)")
+
+
 def build_parser() -> argparse.ArgumentParser:
   from l2r_warp.cli import LR_SCHEDULES, add_common, non_negative_float, positive, positive_float
   from l2r_warp.task import JOINT_ANGLE_MODES
@@ -62,20 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "examples/fly_walk_scripted.py:flight_policy) with DAgger rounds, and its critic from the "
                       "clone's returns (not in the paper); default: the warm start the task declares for the "
                       "sub-task (SubTask.warm_start), if any")
-  p.add_argument("--no-warm-start", action="store_true",
-                 help="train from scratch where the task declares a warm start (with --configuration expert)")
-  p.add_argument("--init-steps", type=positive, default=None,
-                 help="with a warm start: control steps per world and round (default: the task's, or 200)")
-  p.add_argument("--init-dagger", type=int, default=None, metavar="ROUNDS",
-                 help="with a warm start: DAgger rounds after the controller's own (default: the task's, or 1; 0: "
-                      "plain cloning)")
-  p.add_argument("--init-updates", type=positive, default=None, metavar="STEPS",
-                 help="with a warm start: Adam steps of the behaviour cloning after each round, on minibatches "
-                      "of 4096 of all rounds' samples (default: the task's, or 2000)")
-  p.add_argument("--init-noise", type=non_negative_float, default=None, metavar="STD",
-                 help="with a warm start: std of the Gaussian noise (action units) added to the actions every "
-                      "round executes (default: the task's, or 0.2; DART-style, so the labels cover the states next "
-                      "to the path)")
+  add_warm_start_args(p)
   p.add_argument("--joint-angles", choices=JOINT_ANGLE_MODES, default=None,
                  help="how the state observes hinges without limits (wheels, rotors): raw, q; sincos, (sin q, cos q); "
                       "omit, not at all "
@@ -149,14 +156,18 @@ def check_init_flags(p: argparse.ArgumentParser, args, task, subtasks) -> None:
       p.error(f"--init-controller: {e}")
   starts = {i: warm_start_for(args, task, i) for i in subtasks}
   if not any(ws for ws, _ in starts.values()):
-    why = ("" if getattr(args, "configuration", "learned") == "expert" and not getattr(args, "resume", False) else
-           ", or a warm start the task declares for the sub-task (with --configuration expert, not --resume)")
+    declared = "a warm start the task declares for the sub-task (with --configuration expert, not --resume)"
+    if not hasattr(args, "init_controller"):  # train/pipeline.py: the task's warm starts only
+      why = declared
+    elif getattr(args, "configuration", "learned") == "expert" and not getattr(args, "resume", False):
+      why = "--init-controller"
+    else:
+      why = f"--init-controller, or {declared}"
     for _, a, flag in INIT_FLAGS:
       if getattr(args, a, None) is not None:
-        p.error(f"{flag} {getattr(args, a)} needs --init-controller{why}")
+        p.error(f"{flag} {getattr(args, a)} needs {why}")
     if args.max_iterations == 0:
-      p.error(f"--max-iterations 0 (the warm start alone) needs --init-controller{why}; without it, give a positive "
-              f"integer")
+      p.error(f"--max-iterations 0 (the warm start alone) needs {why}; without it, give a positive integer")
     return
   if args.max_iterations == 0:
     bare = [f"{i} ({task.subtasks[i].name})" for i, (ws, _) in starts.items() if ws is None]

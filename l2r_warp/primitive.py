@@ -492,11 +492,10 @@ class MultiTailPPO(PPO):
 def load_controller(spec: str):
   """A scripted controller from `PATH.py:NAME`: a callable (env, step) -> actions [N, nu] in [-1, 1]
   (the file is imported once, like a task file)."""
+  from l2r_warp.task import controller_spec
   from tasks import import_file
 
-  path, sep, name = spec.rpartition(":")
-  if not (sep and path.endswith(".py") and name):
-    raise ValueError(f"a controller is given as PATH.py:NAME, got {spec!r}")
+  path, name = controller_spec(spec)
   fn = getattr(import_file(path, "controller file"), name, None)
   if not callable(fn):
     raise ValueError(f"controller file {path!r} has no callable {name!r}")

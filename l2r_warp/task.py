@@ -210,6 +210,15 @@ class TerrainCurriculum:
       raise ValueError(f"TerrainCurriculum needs demote < promote, got demote={self.demote}, promote={self.promote}")
 
 
+def controller_spec(spec: str) -> tuple[str, str]:
+  """(PATH, NAME) of a scripted controller given as "PATH.py:NAME" (--init-controller,
+  WarmStart.controller, evaluate.py --controller); anything else is a ValueError naming it."""
+  path, sep, name = spec.rpartition(":")
+  if not (sep and path.endswith(".py") and name):
+    raise ValueError(f"a controller is given as PATH.py:NAME, got {spec!r}")
+  return path, name
+
+
 @dataclasses.dataclass(frozen=True)
 class WarmStart:
   """How a sub-task's expert-configuration primitive is started (ours; the paper trains from
@@ -247,9 +256,10 @@ class WarmStart:
   curriculum: bool = True
 
   def __post_init__(self):
-    path, sep, name = self.controller.rpartition(":")
-    if not (sep and path.endswith(".py") and name):
-      raise ValueError(f"WarmStart.controller is given as PATH.py:NAME, got {self.controller!r}")
+    try:
+      controller_spec(self.controller)
+    except ValueError as e:
+      raise ValueError(f"WarmStart.controller: {e}") from None
     for field, v in (("steps", self.steps), ("updates", self.updates)):
       if not (isinstance(v, int) and v > 0):
         raise ValueError(f"WarmStart.{field} must be an integer > 0, got {v!r}")

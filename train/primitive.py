@@ -124,8 +124,9 @@ def warm_start_for(args, task, subtask: int):
 def controller_of(ws, source: str):
   """The warm start's controller: --init-controller's path is the caller's, a task's is under the repository root."""
   from l2r_warp.primitive import load_controller
+  from l2r_warp.task import controller_spec
 
-  path, _, name = ws.controller.rpartition(":")
+  path, name = controller_spec(ws.controller)
   if source == "task" and not os.path.isabs(path):
     path = os.path.normpath(os.path.join(ROOT, path))
   return load_controller(f"{path}:{name}")
@@ -202,8 +203,9 @@ def train_one(args, task, subtask: int, run_dir: str):
   out = os.path.join(run_dir, f"subtask_{subtask}")
   mode = getattr(args, "joint_angles", None)
   last = latest_checkpoint(out) if args.resume and os.path.isdir(out) else None
+  infos = checkpoint_infos(last) if last is not None else {}
   if last is not None:  # the checkpoint's observation layout, also one written before ObsParams.joint_angles
-    resumed = checkpoint_joint_angles(checkpoint_infos(last))
+    resumed = checkpoint_joint_angles(infos)
     if mode is not None and mode != resumed:
       raise SystemExit(f"--resume: {last} observes the hinges without limits as {resumed!r}, not --joint-angles {mode}")
     mode = resumed
@@ -238,7 +240,7 @@ def train_one(args, task, subtask: int, run_dir: str):
             f"session 38)")
     entropy_coef = ws.entropy_coef if entropy_coef is None else entropy_coef
   if last is not None:  # a resumed primitive keeps the PPO step and entropy it was trained with, unless flags say
-    trained = (checkpoint_infos(last).get("train_cfg") or {}).get("algorithm") or {}
+    trained = (infos.get("train_cfg") or {}).get("algorithm") or {}
     if lr_schedule is None and trained.get("schedule") is not None:
       lr_schedule = trained["schedule"]
       learning_rate = trained.get("learning_rate") if learning_rate is None else learning_rate

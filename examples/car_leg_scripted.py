@@ -97,26 +97,35 @@ LINK = 0.4  # thigh and shin length
 TYRE = 0.2  # tyre radius
 
 
-def _leg_lift(r: torch.Tensor) -> torch.Tensor:
-  """Height of the wheel above the hip (the leg's plane, pitch 0) with hip roll and knee both at
-  r (left-leg sign): the thigh at r, the shin at 2 r."""
-  return LINK * (torch.sin(r) + torch.sin(2.0 * r))
+def _leg_lift(r: torch.Tensor, knee_ratio=1.0) -> torch.Tensor:
+  """Height of the wheel above the hip (the leg's plane, pitch 0) with hip roll r and knee
+  knee_ratio r (left-leg sign): the thigh at r, the shin at (1 + knee_ratio) r, which is also the
+  tyre's camber (the wheel spins about the shin's axis)."""
+  return LINK * (torch.sin(r) + torch.sin((1.0 + knee_ratio) * r))
 
 
-def _leg_angle(z: torch.Tensor, limit: float = math.pi / 4, iters: int = 6) -> torch.Tensor:
-  """The r in [-limit, limit] with _leg_lift(r) = z (clamped to the reachable lift): Newton on a
-  monotone function, from the linearised guess."""
-  top = LINK * (math.sin(limit) + math.sin(2.0 * limit))  # _leg_lift is odd and rises on [-limit, limit]
-  z = z.clamp(-top, top)
-  r = z / (3.0 * LINK)
+def _leg_angle(z: torch.Tensor, knee_ratio=1.0, limit: float = math.pi / 4, iters: int = 6) -> torch.Tensor:
+  """The r in [-limit, limit] with _leg_lift(r, knee_ratio) = z (clamped to the reachable lift):
+  Newton on a function that rises on [-limit, limit] for knee_ratio in [-1, 1], from the
+  linearised guess. knee_ratio: a number or a per-world tensor."""
+  k1 = torch.as_tensor(1.0 + knee_ratio, dtype=z.dtype, device=z.device)
+  top = LINK * (math.sin(limit) + torch.sin(k1 * limit))  # _leg_lift is odd and rises on [-limit, limit]
+  z = torch.maximum(torch.minimum(z, top), -top)
+  r = z / ((1.0 + k1) * LINK)
   for _ in range(iters):
-    r = (r - (_leg_lift(r) - z) / (LINK * (torch.cos(r) + 2.0 * torch.cos(2.0 * r)))).clamp(-limit, limit)
+    r = (r - (_leg_lift(r, knee_ratio) - z) / (LINK * (torch.cos(r) + k1 * torch.cos(k1 * r)))).clamp(-limit, limit)
   return r
+
+
+def knee_ratio_error(value: float) -> str | None:
+  """Why `value` cannot be climb_stairs' knee_ratio, or None if it can."""
+  return None if -1.0 <= value <= 1.0 else f"knee_ratio must be in [-1, 1], got {value}"
 
 
 def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float = 0.4, spin: float = 4.5,
                  lead: float = 0.15, clear: float = 0.06, reach: float = 0.3, k_pitch: float = 3.0,
-                 k_roll: float = 2.0, slope: float = 0.5, over: float = 0.1, order=("fl", "fr", "rl", "rr")) -> torch.Tensor:
+                 k_roll: float = 2.0, slope: float = 0.5, over: float = 0.1, knee_ratio: float = 1.0,
+                 order=("fl", "fr", "rl", "rr")) -> torch.Tensor:
   """Servo targets in [-1, 1] for the stair climber (tasks/car_leg.py WALKER with its servos:
   legs a position in +-45 deg, wheels a speed in +-10 rad/s), memoryless: it reads the state.
 
@@ -127,9 +136,14 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
   `reach` m forward onto it. Every other leg holds its wheel `e0` below its hip, along the
   torso's down, corrected for the torso's pitch and roll: the torso pitches nose-up toward
   `slope` times the slope between the front and rear wheels' ground, and rolls level. Their
-  wheels roll at `speed`. It uses the simulator's state (wheel and hip positions, the map's
-  ground): a teacher for a clone that sees only the observation (train/primitive.py
+  wheels roll at `speed`. `knee_ratio` (in [-1, 1]) sets each knee to that multiple of its hip
+  roll: at 1 the shin is at twice the thigh's angle, so the stance tyres lean ~39 deg (their
+  camber is the shin's angle); 0 is a straight leg; -1 keeps the shin level and the tyre
+  upright, at less than half the lift. It uses the simulator's state (wheel and hip positions,
+  the map's ground): a teacher for a clone that sees only the observation (train/primitive.py
   --init-controller), labelling the clone's own states (DAgger)."""
+  if isinstance(knee_ratio, (int, float)) and knee_ratio_error(knee_ratio):
+    raise ValueError(f"climb_stairs: {knee_ratio_error(knee_ratio)}")
   sim = env.sim
   names = sim.lockable
   if not hasattr(env, "_climb_bodies"):
@@ -161,11 +175,11 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
     dx = torch.where(c & (zw[:, i] > goal - 0.08), torch.zeros_like(dz) + reach, torch.zeros_like(dz))
     xt, zt = dx * ca + dz * sa, -dx * sa + dz * ca  # into the torso's frame
     p = torch.atan(xt / torch.where(zt.abs() > 1e-6, zt, torch.full_like(zt, 1e-6))).clamp(-0.78, 0.78)
-    r = _leg_angle(zt / torch.cos(p))
+    r = _leg_angle(zt / torch.cos(p), knee_ratio)
     scale = math.pi / 4
     act[:, names.index(f"{l}_pitch")] = p / scale
     act[:, names.index(f"{l}_roll")] = side * r / scale
-    act[:, names.index(f"{l}_knee")] = side * r / scale
+    act[:, names.index(f"{l}_knee")] = side * knee_ratio * r / scale
     act[:, names.index(f"{l}_wheel")] = torch.where(c, torch.zeros_like(dz) + spin, torch.zeros_like(dz) + speed / TYRE) / 10.0
   return act.clamp(-1.0, 1.0)
 
@@ -180,7 +194,7 @@ def climb_stairs_fast(env: ReconfigEnv, step: int = 0) -> torch.Tensor:
 
 
 # climb_stairs' parameters that take a number or a per-world tensor ([N]); measure_climb sweeps them
-CLIMB_PARAMS = ("e0", "speed", "spin", "lead", "clear", "reach", "k_pitch", "k_roll", "slope", "over")
+CLIMB_PARAMS = ("e0", "speed", "spin", "lead", "clear", "reach", "k_pitch", "k_roll", "slope", "over", "knee_ratio")
 
 
 def climber_env(num_envs: int, device: str = "cpu", offset: float | None = None, **fields) -> ReconfigEnv:
@@ -216,6 +230,8 @@ def measure_climb(seconds: float, settings: list[dict], reps: int = 1, device: s
     bad = sorted(set(s) - set(CLIMB_PARAMS))
     if bad:
       raise ValueError(f"climb_stairs has no parameter {bad[0]!r}; allowed: {', '.join(CLIMB_PARAMS)}")
+    if knee_ratio_error(float(s.get("knee_ratio", 1.0))):
+      raise ValueError(f"climb_stairs: {knee_ratio_error(float(s['knee_ratio']))}")
   if reps < 1:
     raise ValueError(f"reps must be >= 1, got {reps}")
   env = climber_env(len(settings) * reps, device, offset)
@@ -286,6 +302,9 @@ def main(argv=None):
       grid.append((name, [float(v) for v in values.split(",")]))
     except ValueError:
       p.error(f"--set {item!r}: values must be numbers separated by commas, as in spin=4.5,8")
+    for v in grid[-1][1] if name == "knee_ratio" else []:
+      if knee_ratio_error(v):
+        p.error(f"--set {item!r}: {knee_ratio_error(v)}")
   if a.reps < 1:
     p.error(f"--reps must be >= 1, got {a.reps}")
   settings = [dict(zip([n for n, _ in grid], combo)) for combo in itertools.product(*[v for _, v in grid])]

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import mujoco
 import pytest
 import torch
 
@@ -616,15 +617,48 @@ def test_scripted_climber_takes_per_world_parameters():
   assert (both[0] - both[1]).abs().max().item() > 0.05
 
 
+def test_climber_leg_kinematics_closed_form():
+  """climb_stairs' leg model against MuJoCo's kinematics of the car-leg robot: with hip roll r and
+  knee knee_ratio r (mirrored on the right legs), the wheel sits 0.4 (sin r + sin((1 + knee_ratio) r))
+  above its hip, and the tyre's axis leans (1 + knee_ratio) r out of level (its camber), to 1e-5 m
+  and 1e-3 deg; _leg_angle inverts the lift to 1e-5 m over the reachable range for knee_ratio 1
+  (the default: stance tyres at ~39 deg), 0.2, 0 (a straight leg) and -1 (an upright tyre)."""
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import _leg_angle, _leg_lift
+
+  env = make_env("car-leg-stairs", 1, device="cpu", subtask=1)
+  m = env.sim.mjm
+  d = mujoco.MjData(m)
+  for k in (1.0, 0.2, 0.0, -1.0):
+    for r in (-0.6, -0.3, 0.4):
+      for leg, side in (("fl", 1), ("rr", -1)):
+        d.qpos[:] = m.qpos0
+        d.qpos[2] = 1.0
+        d.qpos[m.jnt_qposadr[m.joint(f"{leg}_roll").id]] = side * r
+        d.qpos[m.jnt_qposadr[m.joint(f"{leg}_knee").id]] = side * k * r
+        mujoco.mj_kinematics(m, d)
+        wheel, hip = m.body(f"{leg}/wheel").id, m.body(f"{leg}/hip").id
+        lift = 0.4 * (math.sin(r) + math.sin((1 + k) * r))
+        assert d.xpos[wheel, 2] - d.xpos[hip, 2] == pytest.approx(lift, abs=1e-5)
+        assert _leg_lift(torch.tensor(r), k).item() == pytest.approx(lift, abs=1e-5)
+        lean = math.degrees(math.asin(d.xmat[wheel].reshape(3, 3)[2, 1]))
+        assert side * lean == pytest.approx(math.degrees((1 + k) * r), abs=1e-3)
+    top = 0.4 * (math.sin(math.pi / 4) + math.sin((1 + k) * math.pi / 4))
+    z = torch.linspace(-0.99 * top, 0.99 * top, 41)
+    assert (_leg_lift(_leg_angle(z, k), k) - z).abs().max().item() < 1e-5
+
+
 def test_climber_sweep_cli_refuses_a_bad_setting(capsys):
   """examples/car_leg_scripted.py --climb refuses, before it builds anything, a --set naming a
   parameter that climb_stairs does not take (listing those it takes), one whose values are not
-  numbers, and a parameter set twice (argparse's exit status 2, the reason on stderr)."""
+  numbers, a parameter set twice and a knee_ratio outside [-1, 1] (argparse's exit status 2, the
+  reason on stderr)."""
   sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
   from car_leg_scripted import main
 
   for args, says in ((["bogus=1"], "has no parameter 'bogus'; allowed: e0, speed, spin"),
-                     (["spin=4.5,fast"], "must be numbers"), (["spin=4.5", "e0=0.3", "spin=8"], "spin is set twice")):
+                     (["spin=4.5,fast"], "must be numbers"), (["spin=4.5", "e0=0.3", "spin=8"], "spin is set twice"),
+                     (["knee_ratio=1,2"], "knee_ratio must be in [-1, 1]")):
     with pytest.raises(SystemExit) as exit_:
       main(["--climb", "--seconds", "0.04"] + [a for arg in args for a in ("--set", arg)])
     err = capsys.readouterr().err

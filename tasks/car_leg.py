@@ -12,8 +12,8 @@ steps; the last flight repeats beyond L_map. Observed and simulated stairs are t
 """
 
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
-from l2r_warp.task import (Configuration, ObsParams, Servo, SimParams, SubTask, TaskSpec, TerminationParams,
-                           TerrainCurriculum, TrainParams, WarmStart)
+from l2r_warp.task import (Configuration, ObsParams, SchedulerParams, Servo, SimParams, SubTask, TaskSpec,
+                           TerminationParams, TerrainCurriculum, TrainParams, WarmStart)
 from l2r_warp.terrain import Map, NarrowLane, Plane, Stairs
 
 TIRE_R = 0.2
@@ -95,6 +95,14 @@ def climber_servo() -> dict:
 
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
 
+# the PD transition between configurations (a scheduler's switch; SchedulerParams' defaults are kp
+# 300, kd 20). In the car each hip roll carries a quarter of the robot's weight 0.8 m out, ~100 N m:
+# at kp 300 it sags 0.34 rad, past the 0.1-rad tolerance, so a switch into the car (from the stair
+# climber) or into the folded car never converged. At the 4-s limit the locks snapped and the robot
+# flipped (RESULTS.md, session 40). kp 1500 leaves 0.07 rad. kd 30 stays clear of the chatter of
+# explicit damping at the physics rate (at kp 1000, kd 60 held a roll at +-4.4 rad/s, step to step).
+TRANSITION = SchedulerParams(kp=1500.0, kd=30.0)
+
 # how the expert-configuration primitives start (train/primitive.py and train/pipeline.py with
 # --configuration expert; --no-warm-start trains from scratch): DAgger clones of the scripted
 # controllers in examples/, as pretrained/car-leg-stairs was trained (there on 8 CPU worlds,
@@ -119,6 +127,7 @@ STAIRS = TaskSpec(
                     curriculum=STAIRS_CURRICULUM, servo=climber_servo(), warm_start=CLIMBER_START)],
   horizon=28.0,
   sim=SIM,
+  scheduler=TRANSITION,
   # the state leaves the wheels' angles out: from the map's start they have turned ~500 rad by the
   # riser, where the primitives' episodes (from 25 m before it, or at it) start them at 0, and raw
   # angles that far out of their training made both clones stand still after the switch
@@ -145,6 +154,7 @@ NARROW = TaskSpec(
                                                       start_y=6.0, warm_start=LANE_START)],
   horizon=20.0,
   sim=SIM,
+  scheduler=TRANSITION,
   # the wheels' angles stay out of the state, as on the stairs: by the lane (195 m from the map's
   # start) they have turned ~975 rad, where the lane primitive's episodes (3 m before it) start them
   # at 0, and raw angles that far out of training stalled the stairs clones after the switch.

@@ -108,3 +108,52 @@ def test_contact_overflow_is_reported_with_the_setting_to_raise():
     ok.step()
   ok.check_overflow()
   assert ok.qpos[0, 2].item() == pytest.approx(0.1, abs=5e-3)  # resting on the plane
+
+
+@pytest.mark.parametrize("task_id, before, after", [("car-leg-stairs", 1, 0), ("car-leg-narrow", 0, 1)])
+def test_car_leg_switch_converges_under_the_robots_weight(task_id, before, after):
+  """A switch on car-leg's plane converges: from the stair climber holding its stance into the car,
+  and from the car at rest into the folded car. Closed form first: in the car each hip roll carries
+  a quarter of the robot's weight 0.8 m out (its wheel), so the transition's PD holds it within
+  the tolerance only if kp tol_q > M g / 4 * 0.8 (~100 N m; the former kp 300 gave 30 N m: a 0.34-rad
+  sag, no convergence, the locks snapped at the 4-s limit and the robot flipped, RESULTS.md session
+  40). Then in the simulator: the transition converges within 1 s (transition_ok, every actuated
+  joint within tol_q and tol_v: a PD that chatters at the physics rate fails it), the episode runs
+  on and the torso stays within 30 deg of level for 1 s more."""
+  import math
+  import os
+  import sys
+
+  from l2r_warp import make_env
+  from l2r_warp.env import quat_roll_pitch
+  from tasks import get_task
+
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from car_leg_scripted import climb_stairs
+
+  task = get_task(task_id)
+  sp = task.scheduler
+  env = make_env(task, 1, device="cpu", subtask=0)
+  env.reset()
+  M = float(env.sim.mjm.body_mass.sum())
+  assert sp.kp * sp.tol_q > M * 9.81 / 4 * 0.8, (sp.kp, sp.tol_q, M)
+  env.set_expert_configuration(before)
+  stance = (lambda: climb_stairs(env)) if task_id == "car-leg-stairs" else (lambda: torch.zeros(1, env.sim.nu))
+  for _ in range(int(1.0 / env.dt)):  # standing in the first configuration (the climber in its stance)
+    _, _, dones, _ = env.step(stance())
+    assert not dones[0]
+  mask, angles = env.configuration_tensors(task.subtasks[after].expert)
+  env.start_transition(mask[None], angles[None])
+  env.set_servo(after)
+  steps = 0
+  while bool(env.sim.transition_active[0]):
+    _, _, dones, _ = env.step(torch.zeros(1, env.sim.nu))
+    assert not dones[0]
+    steps += 1
+    assert steps * env.dt <= 1.0, f"{task_id}: the transition to {task.subtasks[after].expert.name} has not converged in 1 s"
+  assert bool(env.sim.transition_ok[0])
+  for _ in range(int(1.0 / env.dt)):
+    _, _, dones, _ = env.step(torch.zeros(1, env.sim.nu))
+    assert not dones[0]
+    roll, pitch = quat_roll_pitch(env.sim.qpos[:, 3:7])
+    assert max(abs(roll.item()), abs(pitch.item())) < math.radians(30), (roll.item(), pitch.item())

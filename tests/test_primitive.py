@@ -799,11 +799,14 @@ def test_clone_error_measures_a_primitive_against_a_controller(tmp_path):
   assert same["max_abs_error"] == [0.0, 0.0] and same["ended_at_step"] == [None, None]
   from tasks import import_file
 
-  q = import_file(str(ctl)).SEEN[0]
+  clone_error(task, 0, str(ckpt), f"{ctl}:same", **{**kw, "offsets": {}})  # the same start without the offset
+  q, q_base = import_file(str(ctl)).SEEN[:2]
   env = make_env(task, 1, device="cpu")
-  rest = float(env.sim.mjm.qpos0[int(env.sim.lock_qadr[env.sim.lockable.index("fl_wheel")])])
+  w = int(env.sim.lock_qadr[env.sim.lockable.index("fl_wheel")])
   assert torch.allclose(q[:, 0], torch.tensor(3.0)) and same["start"]["x"] == pytest.approx(3.0)
-  assert torch.allclose(q[:, int(env.sim.lock_qadr[env.sim.lockable.index("fl_wheel")])], torch.tensor(rest + 1.5))
+  # the offset adds to where the primitive's configuration starts the wheel: a fresh primitive's
+  # random design may lock it at a small angle (this test failed ~1 run in 3 while it assumed qpos0)
+  assert torch.allclose(q[:, w] - q_base[:, w], torch.tensor(1.5))
   assert torch.allclose(q[:, 6], torch.tensor(math.sin(0.2)), atol=1e-6)  # quat z of yaw 0.4
   zero = clone_error(task, 0, str(ckpt), f"{ctl}:zero", **kw)
   assert 0.0 < max(zero["max_abs_error"]) == max(zero["per_actuator_max"].values()) <= 1.0

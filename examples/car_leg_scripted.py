@@ -142,8 +142,8 @@ def climb_stairs(env: ReconfigEnv, step: int = 0, e0: float = 0.38, speed: float
   upright, at less than half the lift. It uses the simulator's state (wheel and hip positions,
   the map's ground): a teacher for a clone that sees only the observation (train/primitive.py
   --init-controller), labelling the clone's own states (DAgger)."""
-  if isinstance(knee_ratio, (int, float)) and knee_ratio_error(knee_ratio):
-    raise ValueError(f"climb_stairs: {knee_ratio_error(knee_ratio)}")
+  if isinstance(knee_ratio, (int, float)) and (why := knee_ratio_error(knee_ratio)):
+    raise ValueError(f"climb_stairs: {why}")
   sim = env.sim
   names = sim.lockable
   if not hasattr(env, "_climb_bodies"):
@@ -230,8 +230,8 @@ def measure_climb(seconds: float, settings: list[dict], reps: int = 1, device: s
     bad = sorted(set(s) - set(CLIMB_PARAMS))
     if bad:
       raise ValueError(f"climb_stairs has no parameter {bad[0]!r}; allowed: {', '.join(CLIMB_PARAMS)}")
-    if knee_ratio_error(float(s.get("knee_ratio", 1.0))):
-      raise ValueError(f"climb_stairs: {knee_ratio_error(float(s['knee_ratio']))}")
+    if why := knee_ratio_error(float(s.get("knee_ratio", 1.0))):
+      raise ValueError(f"climb_stairs: {why}")
   if reps < 1:
     raise ValueError(f"reps must be >= 1, got {reps}")
   env = climber_env(len(settings) * reps, device, offset)
@@ -303,8 +303,8 @@ def main(argv=None):
     except ValueError:
       p.error(f"--set {item!r}: values must be numbers separated by commas, as in spin=4.5,8")
     for v in grid[-1][1] if name == "knee_ratio" else []:
-      if knee_ratio_error(v):
-        p.error(f"--set {item!r}: {knee_ratio_error(v)}")
+      if why := knee_ratio_error(v):
+        p.error(f"--set {item!r}: {why}")
   if a.reps < 1:
     p.error(f"--reps must be >= 1, got {a.reps}")
   settings = [dict(zip([n for n, _ in grid], combo)) for combo in itertools.product(*[v for _, v in grid])]

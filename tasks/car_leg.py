@@ -96,8 +96,8 @@ def climber_servo() -> dict:
 SIM = SimParams(timestep=0.004, integrator="RK4", decimation=10, air=None, njmax=160)
 
 # the PD transition between configurations (a scheduler's switch; SchedulerParams' defaults are kp
-# 300, kd 20). In the car each hip roll carries a quarter of the robot's weight 0.8 m out, ~100 N m:
-# at kp 300 it sags 0.34 rad, past the 0.1-rad tolerance, so a switch into the car (from the stair
+# 300, kd 20). In the car each hip roll carries a quarter of the robot's 54 kg 0.8 m out, 106 N m:
+# at kp 300 it sags 0.35 rad, past the 0.1-rad tolerance, so a switch into the car (from the stair
 # climber) or into the folded car never converged. At the 4-s limit the locks snapped and the robot
 # flipped (RESULTS.md, session 40). kp 1500 leaves 0.07 rad. kd 30 stays clear of the chatter of
 # explicit damping at the physics rate (at kp 1000, kd 60 held a roll at +-4.4 rad/s, step to step).

@@ -1,9 +1,15 @@
 """The PD transition controller and buffer-overflow reporting."""
 
+import math
+import os
+import sys
+
 import pytest
 import torch
 
-from l2r_warp import SimulationOverflowError, Simulator, TransitionConfig
+from l2r_warp import SimulationOverflowError, Simulator, TransitionConfig, make_env
+from l2r_warp.env import quat_roll_pitch
+from tasks import get_task
 
 # Two actuated hinges about z (no gravity load) and one unactuated hinge.
 ARM = """<mujoco>
@@ -115,19 +121,11 @@ def test_car_leg_switch_converges_under_the_robots_weight(task_id, before, after
   """A switch on car-leg's plane converges: from the stair climber holding its stance into the car,
   and from the car at rest into the folded car. Closed form first: in the car each hip roll carries
   a quarter of the robot's weight 0.8 m out (its wheel), so the transition's PD holds it within
-  the tolerance only if kp tol_q > M g / 4 * 0.8 (~100 N m; the former kp 300 gave 30 N m: a 0.34-rad
+  the tolerance only if kp tol_q > M g / 4 * 0.8 (106 N m; the former kp 300 gave 30 N m: a 0.35-rad
   sag, no convergence, the locks snapped at the 4-s limit and the robot flipped, RESULTS.md session
   40). Then in the simulator: the transition converges within 1 s (transition_ok, every actuated
   joint within tol_q and tol_v: a PD that chatters at the physics rate fails it), the episode runs
   on and the torso stays within 30 deg of level for 1 s more."""
-  import math
-  import os
-  import sys
-
-  from l2r_warp import make_env
-  from l2r_warp.env import quat_roll_pitch
-  from tasks import get_task
-
   sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
   from car_leg_scripted import climb_stairs
 

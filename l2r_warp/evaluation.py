@@ -135,6 +135,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   finished = torch.zeros(N, dtype=torch.bool)
   S = torch.zeros(N)
   switches = [[] for _ in range(N)]
+  transitions = [[] for _ in range(N)]  # per world: (converged 0/1, seconds) of each transition that ended
+  h = float(e.sim.mjm.opt.timestep)  # transition_steps counts physics steps
   rec = _record_world0(senv, video, fps, finished) if video else None  # world 0: the first seed's
   macro = senv.max_episode_length
   if seconds is not None:
@@ -150,6 +152,11 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
         x_switch = senv.last_switch_x.cpu()
         for i in torch.nonzero(senv.last_switched.cpu() & ~finished).flatten().tolist():
           switches[i].append(round(float(x_switch[i]), 3))
+        ended = torch.nonzero(senv.transition_ended.cpu() & ~finished).flatten().tolist()
+        if ended:
+          t_ok, t_steps = e.sim.transition_ok.cpu(), e.sim.transition_steps.cpu()
+          for i in ended:
+            transitions[i].append([int(t_ok[i]), round(float(t_steps[i]) * h, 3)])
         d = dones.bool().cpu() & ~finished
         S = torch.where(d, e.last_episode_S.cpu(), S)
         finished |= d
@@ -168,7 +175,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     s_list = [round(float(v), 4) for v in S[g * E:(g + 1) * E]]
     results["seeds"][str(seed)] = {"S": s_list, "median_S": statistics.median(s_list), "mean_S": statistics.mean(s_list),
                                    "switches": [len(s) for s in switches[g * E:(g + 1) * E]],
-                                   "switch_x": switches[g * E:(g + 1) * E]}
+                                   "switch_x": switches[g * E:(g + 1) * E],
+                                   "transitions": transitions[g * E:(g + 1) * E]}
   results["device"] = _card(e.sim.device)
   results["worlds"] = N
   results["wall_clock_s"] = round(time.monotonic() - t0, 1)  # env build, policy load and rollout
@@ -185,7 +193,26 @@ def summarize(results: dict) -> dict:
   # episodes that end far from the rest, e.g. a quarter in which a rule never switches
   results["mean_S"] = statistics.mean(episodes(results))
   results["mean_switches"] = statistics.mean(n for v in results["seeds"].values() for n in v["switches"])
+  # each transition that ended: converged, or at the time limit, its locks engaged with the joints
+  # still off their angles (evaluations saved before session 41 recorded none)
+  ended = [t for v in results["seeds"].values() for ep in v.get("transitions", []) for t in ep]
+  if any("transitions" in v for v in results["seeds"].values()):
+    results["transitions"] = len(ended)
+    results["transition_timeouts"] = sum(1 for ok, _ in ended if not ok)
+    results["transition_s_median"] = statistics.median(s for _, s in ended) if ended else None
   return results
+
+
+def transition_warning(results: dict) -> str | None:
+  """A line for the user when transitions timed out: their locks engaged far from the new
+  configuration's angles, which flipped car-leg's robot for 30 sessions unnoticed (RESULTS.md,
+  session 40). None when every transition converged (or none was recorded)."""
+  n, bad = results.get("transitions", 0), results.get("transition_timeouts", 0)
+  if not bad:
+    return None
+  return (f"warning: {bad} of {n} transitions hit the time limit and engaged their locks unconverged; "
+          "the task's transition gains (SchedulerParams kp, kd, tol_q, max_steps) may be too weak for the "
+          "robot's weight (README, 'Using the simulator')")
 
 
 # what makes two evaluations the same policy measured the same way (seeds aside)

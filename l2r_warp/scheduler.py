@@ -296,6 +296,13 @@ class SchedulerEnv(VecEnv):
     # switches of each world's last finished episode (the training log's /switches; 0 until one ends)
     self.last_episode_switches = torch.zeros(self.num_envs, dtype=torch.long, device=dev)
     self.last_switch_x = torch.empty(self.num_envs, device=dev)
+    # the transitions' outcomes, on the device (no host copy): a world's transition is pending from
+    # its switch until it ends; one that ends at the time limit engaged its locks unconverged (the
+    # gains too weak for the robot's weight: RESULTS.md, session 40), which evaluate.py reports
+    self.transition_pending = torch.zeros(self.num_envs, dtype=torch.bool, device=dev)
+    self.transition_ended = torch.zeros_like(self.transition_pending)  # at a control step of the last macro step
+    self.transition_timeouts = torch.zeros(self.num_envs, dtype=torch.long, device=dev)  # this episode's
+    self.last_episode_transition_timeouts = torch.zeros_like(self.transition_timeouts)
     self.initial = initial  # checked; the env's restart configuration follows it
     self.observer = None  # optional callable(dones) after every control step (evaluate.py --video)
     self._begin()
@@ -322,6 +329,9 @@ class SchedulerEnv(VecEnv):
     self.switches.zero_()
     self.episode_length_buf.zero_()
     self.last_switch_x.fill_(float("nan"))
+    self.transition_pending.zero_()
+    self.transition_ended.zero_()
+    self.transition_timeouts.zero_()
     self.env.set_configuration(self.masks[self.current] > 0.5, self.angles[self.current])
     self.env.set_servo(self.subtasks[self.current])
     self._obs = self.env.get_observations()
@@ -356,6 +366,7 @@ class SchedulerEnv(VecEnv):
     e.start_transition(self.masks[self.current] > 0.5, self.angles[self.current], validate=False, env_mask=switch)
     e.set_servo(self.subtasks[self.current], env_mask=switch)
     self.switches += switch.long()
+    self.transition_pending |= switch
     self.last_switch_x = torch.where(switch, e.sim.qpos[:, 0], self.last_switch_x)
     return switch
 
@@ -367,6 +378,7 @@ class SchedulerEnv(VecEnv):
     done_any = torch.zeros(self.num_envs, dtype=torch.bool, device=total.device)
     time_out = torch.zeros_like(done_any)
     extras = {}
+    self.transition_ended.zero_()
     for _ in range(self.interval):
       act = self._controls(self._obs)
       self._obs, rew, dones, extras = e.step(act)
@@ -374,6 +386,7 @@ class SchedulerEnv(VecEnv):
       # (the env's restart configuration, so self._obs already shows it there): its initial
       # primitive drives the rest of this interval, and the next decision is its first
       d = dones.bool()
+      self._track_transitions(d)
       self.current = torch.where(d, torch.full_like(self.current, self.initial), self.current)
       if self.observer is not None:
         self.observer(dones)
@@ -385,12 +398,27 @@ class SchedulerEnv(VecEnv):
     self.episode_length_buf.masked_fill_(done_any, 0)
     self.last_episode_switches = torch.where(done_any, self.switches, self.last_episode_switches)
     self.switches.masked_fill_(done_any, 0)
+    self.last_episode_transition_timeouts = torch.where(done_any, self.transition_timeouts,
+                                                        self.last_episode_transition_timeouts)
+    self.transition_timeouts.masked_fill_(done_any, 0)
     log = dict(extras.get("log", {}))
     # per finished episode, as /S_last_episode: the running count of the episodes under way rises
     # through an episode (worlds that start together read ~0 early on and the most at the end)
     log["/switches"] = self.last_episode_switches.float().mean()
     log["/switch_rate"] = switch.float().mean()
+    log["/transition_timeouts"] = self.last_episode_transition_timeouts.float().mean()
     return self.get_observations(), total, done_any.long(), {"time_outs": time_out, "log": log}
+
+  def _track_transitions(self, done: torch.Tensor) -> None:
+    """After a control step: the pending transitions that ended in it, converged or at the time
+    limit (`transition_ok` 0). A world whose episode ended has restarted, which cancels its
+    transition: that one is not counted."""
+    sim = self.env.sim
+    active = sim.transition_active.bool()
+    ended = self.transition_pending & ~active & ~done
+    self.transition_ended |= ended
+    self.transition_timeouts += (ended & (sim.transition_ok == 0)).long()
+    self.transition_pending &= active & ~done
 
 
 class HeuristicScheduler:

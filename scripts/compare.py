@@ -72,14 +72,21 @@ def training_table(training: dict) -> str:
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
-  from l2r_warp.evaluation import format_lead
+  from l2r_warp.evaluation import format_lead, transition_warning
 
-  lines = [f"| {task_id} | median S | std across seeds | mean S | switches / episode | evaluation (s) |",
-           "|---|---:|---:|---:|---:|---:|"]
+  lines = [f"| {task_id} | median S | std across seeds | mean S | switches / episode | timed-out transitions | "
+           "evaluation (s) |", "|---|---:|---:|---:|---:|---:|---:|"]
+  warnings = []
   for name, r in runs.items():
     mean = f"{r['mean_S']:.4f}" if "mean_S" in r else "-"  # evaluations from before session 32 have none
+    # of the transitions that ended; "-" for evaluations from before session 41, which did not record them
+    timed_out = f"{r['transition_timeouts']} of {r['transitions']}" if "transitions" in r else "-"
     lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {mean} | {r['mean_switches']:.2f} | "
-                 f"{r.get('wall_clock_s', float('nan')):.0f} |")
+                 f"{timed_out} | {r.get('wall_clock_s', float('nan')):.0f} |")
+    if warning := transition_warning(r):
+      warnings.append(f"{name}: {warning}")
+  if warnings:
+    lines += [""] + warnings
   if summary.get("hierarchy_beats") is not None:
     lines.append("")
     b, e = summary["hierarchy_beats"], summary["hierarchy_beats_every_seed"]

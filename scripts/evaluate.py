@@ -66,7 +66,7 @@ def subtask_entries(p: argparse.ArgumentParser, entries, flag: str, form: str, o
 
 def main(argv=None) -> int:
   from l2r_warp.cli import non_negative_int, positive, resolve_task
-  from l2r_warp.evaluation import MODES, EvaluationError, evaluate, write_json
+  from l2r_warp.evaluation import MODES, EvaluationError, evaluate, transition_warning, write_json
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_rollout_args(p)
@@ -108,6 +108,9 @@ def main(argv=None) -> int:
     print(f"[evaluate] wrote {args.video}: {results['video_frames']} frames of world 0")
   print(f"[evaluate] {task.id} {args.mode}: median S {results['median_S']:.3f} "
         f"(std across seeds {results['std_S_across_seeds']:.3f}) -> {args.json}")
+  warning = transition_warning(results)
+  if warning:
+    print(f"[evaluate] {warning}", file=sys.stderr)
   return 0
 
 

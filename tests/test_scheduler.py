@@ -36,10 +36,10 @@ def test_categorical_distribution_matches_torch():
     CategoricalDistribution(3, num_choices=4)
 
 
-def _sched(interval=3, penalty=1000.0, configs=None):
-  """A scheduler over two untrained primitives of car-leg-narrow: its sub-tasks' expert
-  configurations (the car, the folded car), or `configs`, two Configurations."""
-  env = make_env("car-leg-narrow", 2, device="cpu")
+def _sched(interval=3, penalty=1000.0, configs=None, task="car-leg-narrow"):
+  """A scheduler over two untrained primitives of car-leg-narrow (or `task`, a variant of it): its
+  sub-tasks' expert configurations (the car, the folded car), or `configs`, two Configurations."""
+  env = make_env(task, 2, device="cpu")
   obs = env.get_observations()
   sim = env.sim
   prims = []
@@ -69,13 +69,59 @@ def test_switch_costs_the_penalty_once_and_runs_the_transition():
   # choosing it again is no switch: no second penalty
   _, rew, _, _ = s.step(torch.tensor([[1.0], [0.0]]))
   assert (rew > -500).all() and s.switches.tolist() == [1, 0]
+  ended = s.transition_ended.long()
   for _ in range(40):  # the transition ends and configuration 1's locks engage
     if not bool(e.sim.transition_active[0]):
       break
     s.step(torch.tensor([[1.0], [0.0]]))
+    ended += s.transition_ended.long()
   assert not bool(e.sim.transition_active[0])
   assert torch.equal(e.sim.lock_mask[0, :J], s.masks[1])
   assert torch.equal(e.sim.lock_mask[1, :J], s.masks[0])
+  # it converged (the task's gains hold the car's weight: test_transition.py), and was seen ending once
+  assert bool(e.sim.transition_ok[0]) and ended.tolist() == [1, 0] and s.transition_timeouts.tolist() == [0, 0]
+
+
+def test_a_transition_that_times_out_is_counted_and_reported():
+  """With gains far too weak (kp 1 N m/rad) the car cannot fold its legs: at the time limit (30
+  physics steps) the new locks engage anyway, unconverged. The scheduler counts it (per world, per
+  episode, and in the training log's /transition_timeouts), not the converged worlds, and not a
+  transition that the episode's end cancels; the evaluation's summary and its warning name it."""
+  import dataclasses
+
+  from l2r_warp.evaluation import summarize, transition_warning
+  from tasks import get_task
+
+  narrow = get_task("car-leg-narrow")
+  weak = dataclasses.replace(narrow, scheduler=dataclasses.replace(narrow.scheduler, kp=1.0, kd=0.1, max_steps=30))
+  s = _sched(interval=3, penalty=1.0, task=weak)
+  e = s.env
+  J = e.sim.num_locks
+  ended = torch.zeros(2, dtype=torch.long)
+  for _ in range(3):  # 30 physics steps are 3 control steps of 10: the limit falls in the 1st or 2nd macro step
+    s.step(torch.tensor([[1.0], [0.0]]))
+    ended += s.transition_ended.long()
+  assert not bool(e.sim.transition_active[0]) and e.sim.transition_steps[0].item() == 30
+  assert not bool(e.sim.transition_ok[0])
+  assert torch.equal(e.sim.lock_mask[0, :J], s.masks[1])  # engaged at the limit, far from the angles
+  assert ended.tolist() == [1, 0] and s.transition_timeouts.tolist() == [1, 0]
+  # back to the car, and the episode ends (time limit) one control step into that transition: the
+  # restart cancels it, so it is not counted; the ended episode's one timeout is logged
+  e.episode_length_buf[0] = e.max_episode_length - 1
+  _, _, dones, extras = s.step(torch.tensor([[0.0], [0.0]]))
+  assert dones.tolist() == [1, 0]
+  assert s.last_episode_transition_timeouts.tolist() == [1, 0] and s.transition_timeouts.tolist() == [0, 0]
+  assert float(extras["log"]["/transition_timeouts"]) == 0.5
+  assert not s.transition_pending.any()
+  # the evaluation's summary over recorded transitions (converged 0/1, seconds), and its warning
+  seeds = {"0": {"S": [0.1, 0.2], "median_S": 0.15, "switches": [1, 2], "transitions": [[[0, 4.0]], [[1, 0.3], [1, 0.5]]]}}
+  r = summarize({"seeds": seeds})
+  assert (r["transitions"], r["transition_timeouts"], r["transition_s_median"]) == (3, 1, 0.5)
+  assert "1 of 3 transitions hit the time limit" in transition_warning(r)
+  seeds["0"]["transitions"] = [[[1, 0.3]], []]
+  assert transition_warning(summarize({"seeds": seeds})) is None
+  del seeds["0"]["transitions"]  # an evaluation saved before they were recorded
+  assert "transitions" not in summarize({"seeds": seeds}) and transition_warning(summarize({"seeds": seeds})) is None
 
 
 def test_scheduler_acts_every_interval_steps():
@@ -377,6 +423,7 @@ def test_tiny_pipeline_and_evaluation(tmp_path):
   rp = evaluate(narrow, str(rd), "heuristic", seeds=[0], lookahead=1e3, controllers={1: f"{ctl}:push"},
                 **dict(kw, seconds=0.12))
   assert rp["seeds"]["0"]["switches"] == [1, 1], rp["seeds"]["0"]
+  assert rp["seeds"]["0"]["transitions"] == [[], []] and rp["transitions"] == 0  # 0.12 s: none has ended yet
   assert all(abs(xs[0] - narrow.map.x_start) < 1e-3 for xs in rp["seeds"]["0"]["switch_x"]), rp["seeds"]["0"]
   assert all(v > 0.4 / rp["L_map"] for v in rp["seeds"]["0"]["S"]), rp["seeds"]["0"]["S"]  # it did move
   for ctls, msg in (({2: f"{ctl}:still"}, r"subtask must be in \[0, 2\)"), ({0: f"{ctl}:nothing"}, "has no callable 'nothing'"),

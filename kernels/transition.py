@@ -9,9 +9,14 @@ While a world's transition is active, `kernels/lock.py:ctrl_kernel` sends
 tau = kp (target - q) - kd qd (divided by the gear, clipped to the control range; a position
 servo gets the target itself) to the actuators of lockable joints, once per physics step.
 `transition_kernel` (per world, before each physics step) counts the steps and checks every
-actuated lockable joint: |target - q| <= tol_q and |qd| <= tol_v. When all are within
-tolerance, or after `max_steps` physics steps, the new locks engage (eq_active, eq_data),
-the transition ends, `trans_ok` says whether it converged and `trans_steps` how long it ran.
+actuated joint that the new configuration locks: |target - q| <= tol_q and |qd| <= tol_v. When
+all are within tolerance, or after `max_steps` physics steps, the new locks engage (eq_active,
+eq_data), the transition ends, `trans_ok` says whether it converged and `trans_steps` how long it
+ran. The joints left free are held during the transition but not checked: no lock engages on
+them, and their primitive drives them once it ends. Checking them too kept fly-walk-mount's drone
+from ever becoming the walker again (RESULTS.md, session 41): the walker's free hubs had been
+spinning as rotors, and its free inner blade segments sagged under the robot's weight, so the
+transition always ran to its 4-s limit.
 The lock angles (the design observation's) are the new configuration's from the start, as
 `set_configuration` records them: a joint left free is held at q but keeps the design's angle.
 """
@@ -100,7 +105,7 @@ def transition_kernel(
     return
   ok = int(1)
   for j in range(nlock):
-    if lk_act[j] < 0:
+    if lk_act[j] < 0 or trans_mask_in[worldid, j] < 0.5:  # engaged at once, or left free
       continue
     e = trans_target_in[worldid, j] - qpos_in[worldid, lk_qadr[j]]
     if wp.abs(e) > tol_q or wp.abs(qvel_in[worldid, lk_dadr[j]]) > tol_v:

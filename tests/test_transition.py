@@ -39,8 +39,8 @@ ARM = """<mujoco>
 
 def test_transition_reaches_target_and_locks():
   """From the free configuration, lock j1 at 0.8 and passive at -0.5 and keep j2 free: the PD
-  controller drives j1 to 0.8 and holds j2 where it was, within (tol_q, tol_v), in bounded
-  steps; then the locks engage (passive's lock engages at once: it has no actuator) and hold."""
+  controller drives j1 to 0.8 within (tol_q, tol_v) in bounded steps, holding j2 where it was
+  (a free joint is held but not waited for); then the locks engage (passive's lock engages at once: it has no actuator) and hold."""
   tc = TransitionConfig(kp=40.0, kd=4.0, tol_q=0.02, tol_v=0.2, max_steps=800)
   sim = Simulator(ARM, 2, device="cpu", transition=tc)
   sim.reset(qpos=torch.tensor([[0.0, 0.3, 0.0], [0.0, 0.3, 0.0]]))
@@ -67,6 +67,68 @@ def test_transition_reaches_target_and_locks():
   assert abs(sim.qpos[0, 0].item() - 0.8) < 2e-3
   assert abs(sim.qpos[0, 2].item() + 0.5) < 2e-2
   assert abs(sim.qpos[0, 1].item() - 0.3) > 0.2
+
+
+# A lockable hinge and an unlimited rotor on separate bodies: their dynamics are independent.
+ROTOR = """<mujoco>
+  <compiler angle="radian"/>
+  <option timestep="0.004" integrator="Euler" gravity="0 0 0"/>
+  <default><geom contype="0" conaffinity="0"/></default>
+  <worldbody>
+    <body name="arm">
+      <joint name="j1" type="hinge" axis="0 0 1" range="-2 2" armature="0.05"/>
+      <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.03" mass="1"/>
+    </body>
+    <body name="rotor" pos="1 0 0">
+      <joint name="spin" type="hinge" axis="0 0 1" armature="0.01"/>
+      <geom type="cylinder" size="0.3 0.01" mass="5"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="j1" gear="100" ctrlrange="-1 1"/>
+    <motor joint="spin" gear="100" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>"""
+
+
+def test_a_joint_left_free_does_not_hold_up_the_transition():
+  """Lock j1 at 0.8 and leave the rotor free. Its hinge is independent of j1's, so the transition
+  takes the same number of steps whether the rotor rests or spins at 60 rad/s: convergence asks
+  the locked joints only (no lock engages on a free one, and its primitive drives it afterwards).
+  The count is the closed form's: j1 is a critically damped PD (kp 40, kd 2 sqrt(kp I), I its
+  inertia about the hinge with armature, from MuJoCo's mass matrix), whose error from rest falls
+  as 0.8 (1 + w t) e^(-w t), w = sqrt(kp / I), below tol_q 0.02 at the t found here (to 10%).
+  Before session 41 the spinning rotor had to come back to its start angle and stop as well: 97
+  steps against 74 (0.296 s; the closed form's 0.288)."""
+  import mujoco
+  import numpy as np
+
+  mjm = mujoco.MjModel.from_xml_string(ROTOR)
+  mjd = mujoco.MjData(mjm)
+  mujoco.mj_forward(mjm, mjd)
+  full = np.zeros((mjm.nv, mjm.nv))
+  mujoco.mj_fullM(mjm, mjd, full)
+  I = float(full[0, 0])
+  kp = 40.0
+  kd = 2 * math.sqrt(kp * I)
+  tc = TransitionConfig(kp=kp, kd=kd, tol_q=0.02, tol_v=10.0, max_steps=2000)
+  steps = {}
+  for spin in (0.0, 60.0):
+    sim = Simulator(ROTOR, 1, device="cpu", transition=tc)
+    sim.reset(qvel=torch.tensor([[0.0, spin]]))
+    sim.start_transition(torch.tensor([[1, 0]]), torch.tensor([[0.8, 0.0]]))
+    n = 0
+    while bool(sim.transition_active[0]) and n < 2100:
+      sim.step()
+      n += 1
+    assert bool(sim.transition_ok[0]), spin
+    steps[spin] = sim.transition_steps[0].item()
+    assert abs(sim.qpos[0, 0].item() - 0.8) <= 0.02
+  assert steps[0.0] == steps[60.0], steps
+  # critically damped from rest: e(t) = 0.8 (1 + w t) e^(-w t) <= 0.02, w = sqrt(kp / I)
+  w = math.sqrt(kp / I)
+  t = next(k * 0.004 for k in range(1, 5000) if 0.8 * (1 + w * k * 0.004) * math.exp(-w * k * 0.004) <= 0.02)
+  assert abs(steps[0.0] * 0.004 - t) <= 0.1 * t, (steps, t)
 
 
 def test_transition_times_out_and_reports_failure():
@@ -155,3 +217,43 @@ def test_car_leg_switch_converges_under_the_robots_weight(task_id, before, after
     assert not dones[0]
     roll, pitch = quat_roll_pitch(env.sim.qpos[:, 3:7])
     assert max(abs(roll.item()), abs(pitch.item())) < math.radians(30), (roll.item(), pitch.item())
+
+
+def test_fly_walk_drone_switches_back_into_the_walker_with_its_rotors_spinning():
+  """fly-walk-mount's drone, 1 s into the scripted take-off (rotors at ~100 rad/s), switches back
+  into the walker, as a scheduler does when the robot drifts back under the tunnel's exit. The
+  walker locks the outer blade segments and leaves the hubs and inner segments free. The
+  transition converges within 1 s (at the task's kp 300, kd 20), though the free hubs are still
+  off the angles they were held at: they are not waited for. Until session 41 they were, and this
+  switch ran to its 4-s limit in every rollout (17 of 208 transitions of the committed hierarchy
+  on an H200, all of them this one)."""
+  sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+  from fly_walk_scripted import flight_policy
+
+  task = get_task("fly-walk-mount")
+  env = make_env(task, 1, device="cpu", subtask=1)
+  env.reset()
+  env.set_expert_configuration(1)
+  sim = env.sim
+  for k in range(int(1.0 / env.dt)):
+    _, _, dones, _ = env.step(flight_policy(env, k))
+    assert not dones[0]
+  hubs = [j for j, n in enumerate(sim.lockable) if n.endswith("_hub")]
+  spin = sim.qvel[0, sim.lock_dadr[hubs]].abs()
+  assert bool((spin > 50).all()), spin
+  held = sim.qpos[0, sim.lock_qadr[hubs]].clone()
+  mask, angles = env.configuration_tensors(task.subtasks[0].expert)
+  assert not bool(mask[hubs].any())  # the walker leaves its hubs free
+  env.start_transition(mask[None], angles[None])
+  env.set_servo(0)
+  steps = 0
+  while bool(sim.transition_active[0]):
+    _, _, dones, _ = env.step(torch.zeros(1, sim.nu))
+    assert not dones[0]
+    steps += 1
+    assert steps * env.dt <= 1.0, "the drone has not become the walker in 1 s"
+  assert bool(sim.transition_ok[0])
+  off = (sim.qpos[0, sim.lock_qadr[hubs]] - held).abs()
+  assert bool((off > task.scheduler.tol_q).any()), off
+  locked = torch.nonzero(mask).flatten()
+  assert bool((sim.lock_mask[0, locked] == 1).all())

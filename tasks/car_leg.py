@@ -11,6 +11,8 @@ simulated ones fixed): 100 m of plane, 30 steps (tread 0.5, rise 0.4), a 60 m la
 steps; the last flight repeats beyond L_map. Observed and simulated stairs are the same.
 """
 
+import dataclasses
+
 from l2r_warp.robot import Actuator, Body, Geom, Joint, Robot, deg
 from l2r_warp.task import (Configuration, ObsParams, SchedulerParams, Servo, SimParams, SubTask, TaskSpec,
                            TerminationParams, TerrainCurriculum, TrainParams, WarmStart)
@@ -127,7 +129,13 @@ STAIRS = TaskSpec(
                     curriculum=STAIRS_CURRICULUM, servo=climber_servo(), warm_start=CLIMBER_START)],
   horizon=28.0,
   sim=SIM,
-  scheduler=TRANSITION,
+  # a switch costs 25 (1 m of progress), not SchedulerParams' 1 (0.04 m): at 1 the scheduler, warm-
+  # started from the rule, drifted to switching into the climber 28 m before the riser, at speed
+  # (median S 0.4309 on an H100 with every transition converging; 0.3538 in session 28), while at
+  # 25 it held the rule's one switch at the riser (0.5446 against the rule's 0.5465; RESULTS.md,
+  # session 41). On the plane the choice costs little S, so a small penalty leaves PPO's entropy
+  # bonus to pull the decisions there towards the uniform choice.
+  scheduler=dataclasses.replace(TRANSITION, switch_penalty=25.0),
   # the state leaves the wheels' angles out: from the map's start they have turned ~500 rad by the
   # riser, where the primitives' episodes (from 25 m before it, or at it) start them at 0, and raw
   # angles that far out of their training made both clones stand still after the switch

@@ -8,8 +8,11 @@ angle equivalent to `a` modulo 2 pi that is nearest the joint's current position
 that has turned many times is not wound back.
 
 `ctrl_kernel` writes MJWarp's `ctrl` from the policy's action (clipped to the control range),
-zeroing the actuators of locked joints and limiting power-limited ones to |tau w| <= P; while a world is in a configuration transition (kernels/transition.py) the actuators of
-lockable joints get the PD transition command instead and the other actuators get zero.
+zeroing the actuators of locked joints and limiting power-limited ones to |tau w| <= P; while a
+world is in a configuration transition (kernels/transition.py) the actuators of lockable joints
+get the PD transition command instead, clipped and power-limited alike (the same motor), and the
+other actuators get zero. Before session 41 the transition's torque skipped the power limit: a
+car folding at 12 m/s braked its held wheels at 300 N m, ~18 kW on a 1-kW motor.
 
 A world's actuator may be a servo (`servo[w, a]` = (kp, kd, scale), set per primitive): with
 kp > 0 the action a is a joint-position target, tau = kp (scale a - q) - kd qd; with kp = 0 and
@@ -121,18 +124,18 @@ def ctrl_kernel(
     q = qpos_in[worldid, lk_qadr[j]]
     qd = qvel_in[worldid, lk_dadr[j]]
     tau = kp[j] * (target - q) - kd[j] * qd
-    ctrl_out[worldid, a] = wp.clamp(tau / act_gear[a], rng[0], rng[1])
-    return
-  u = wp.clamp(action_in[worldid, a], rng[0], rng[1])
-  servo = servo_in[worldid, a]
-  if servo[0] > 0.0:  # position servo
-    tau = servo[0] * (servo[2] * u - qpos_in[worldid, act_qadr[a]]) - servo[1] * qvel_in[worldid, act_dadr[a]]
-    u = wp.clamp(tau / act_gear[a], rng[0], rng[1])
-  elif servo[1] > 0.0:  # velocity servo
-    u = wp.clamp(servo[1] * (servo[2] * u - qvel_in[worldid, act_dadr[a]]) / act_gear[a], rng[0], rng[1])
-  if j >= 0:
-    if lock_mask_in[worldid, j] > 0.5:
-      u = 0.0
+    u = wp.clamp(tau / act_gear[a], rng[0], rng[1])  # the same motor: its power limit below holds too
+  else:
+    u = wp.clamp(action_in[worldid, a], rng[0], rng[1])
+    servo = servo_in[worldid, a]
+    if servo[0] > 0.0:  # position servo
+      tau = servo[0] * (servo[2] * u - qpos_in[worldid, act_qadr[a]]) - servo[1] * qvel_in[worldid, act_dadr[a]]
+      u = wp.clamp(tau / act_gear[a], rng[0], rng[1])
+    elif servo[1] > 0.0:  # velocity servo
+      u = wp.clamp(servo[1] * (servo[2] * u - qvel_in[worldid, act_dadr[a]]) / act_gear[a], rng[0], rng[1])
+    if j >= 0:
+      if lock_mask_in[worldid, j] > 0.5:
+        u = 0.0
   power = act_power[a]
   if power < 1.0e30:  # |gear * u * w| <= power
     w = wp.abs(qvel_in[worldid, act_dadr[a]]) * wp.abs(act_gear[a])

@@ -297,3 +297,30 @@ def test_lowest_points_match_the_shapes_surfaces():
     for i, g in enumerate(sim.low_geoms):  # each shape on its own
       assert abs(per_geom[w, i].item() - want[i]) < 2e-3, (w, mujoco.mjtGeom(m.geom_type[g]).name, per_geom[w, i].item(), want[i])
     assert abs(low[w].item() - min(want)) < 2e-3
+
+
+def test_a_transition_brakes_a_held_wheel_at_the_power_limit():
+  """A transition holds a joint that the new configuration leaves free where it was, with the
+  PD (kd 10: 1,000 N m asked of the 100 rad/s flywheel, clipped to the gear's 10 N m). Through
+  the motor's 5-W limit that torque is capped like any command: the flywheel loses kinetic energy
+  at exactly P, w(t)^2 = w0^2 - 2 P t / I, as test_power_limited_brake_removes_energy_at_the_power_limit
+  (the limit binds while w > 5 / 10). Without the cap it stops in 0.05 s."""
+  from l2r_warp import TransitionConfig
+
+  xml = """<mujoco><option timestep="0.002" integrator="Euler" gravity="0 0 0"/>
+    <worldbody><body><joint name="w" type="hinge" axis="0 0 1"/>
+      <geom type="cylinder" size="0.1 0.02" mass="1" contype="0" conaffinity="0"/></body>
+      <body pos="1 0 0"><joint name="arm" type="hinge" axis="0 0 1" range="-2 2"/>
+      <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.02" mass="0.5" contype="0" conaffinity="0"/></body></worldbody>
+    <actuator><motor joint="w" gear="10" ctrlrange="-1 1"/><motor joint="arm" gear="10" ctrlrange="-1 1"/></actuator>
+    </mujoco>"""
+  inertia, power, w0 = 0.005, 5.0, 100.0
+  tc = TransitionConfig(kp=0.0, kd=10.0, tol_q=1e-6, tol_v=1e-6, max_steps=100000)  # never converges here
+  sim = Simulator(xml, 1, device="cpu", power_limits={"w": power}, transition=tc)
+  sim.reset(qvel=torch.tensor([[w0, 0.0]]))
+  sim.start_transition(torch.tensor([[0, 1]]), torch.tensor([[0.0, 1.0]]))  # lock the arm at 1; the wheel is free
+  for _ in range(1000):  # 2 s
+    sim.step()
+  assert bool(sim.transition_active[0])
+  w = math.sqrt(w0 ** 2 - 2 * power * 2.0 / inertia)  # 77.46 rad/s
+  assert sim.qvel[0, 0].item() == pytest.approx(w, rel=2e-3)

@@ -6,8 +6,9 @@ current position for the others (held still). A lockable joint without an actuat
 driven, so its new lock engages at once and its constraint moves it.
 
 While a world's transition is active, `kernels/lock.py:ctrl_kernel` sends
-tau = kp (target - q) - kd qd (divided by the gear, clipped to the control range; a position
-servo gets the target itself) to the actuators of lockable joints, once per physics step.
+tau = kp (target - q) - kd qd (divided by the gear, clipped to the control range and
+power-limited like any command; a position servo gets the target itself) to the actuators of
+lockable joints, once per physics step.
 `transition_kernel` (per world, before each physics step) counts the steps and checks every
 actuated joint that the new configuration locks: |target - q| <= tol_q and |qd| <= tol_v. When
 all are within tolerance, or after `max_steps` physics steps, the new locks engage (eq_active,

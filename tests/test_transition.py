@@ -40,7 +40,8 @@ ARM = """<mujoco>
 def test_transition_reaches_target_and_locks():
   """From the free configuration, lock j1 at 0.8 and passive at -0.5 and keep j2 free: the PD
   controller drives j1 to 0.8 within (tol_q, tol_v) in bounded steps, holding j2 where it was
-  (a free joint is held but not waited for); then the locks engage (passive's lock engages at once: it has no actuator) and hold."""
+  (a free joint is held but not waited for); then the locks engage (passive's lock engages at
+  once: it has no actuator) and hold."""
   tc = TransitionConfig(kp=40.0, kd=4.0, tol_q=0.02, tol_v=0.2, max_steps=800)
   sim = Simulator(ARM, 2, device="cpu", transition=tc)
   sim.reset(qpos=torch.tensor([[0.0, 0.3, 0.0], [0.0, 0.3, 0.0]]))

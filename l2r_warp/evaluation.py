@@ -257,13 +257,57 @@ def episodes(results: dict) -> list[float]:
 
 def lead(a: dict, b: dict) -> dict | None:
   """Evaluation a minus evaluation b over every episode: the median's and the mean's difference,
-  each with its 95% bootstrap interval (difference_interval), and the episodes on each side. None
-  where a side has fewer than 2 episodes (no interval)."""
+  each with its 95% bootstrap interval (difference_interval), and the episodes on each side; with
+  "paired" (paired_difference_interval) where the two cover the same starts. None where a side has
+  fewer than 2 episodes (no interval)."""
   ea, eb = episodes(a), episodes(b)
   if min(len(ea), len(eb)) < 2:
     return None
-  return {"median": difference_interval(ea, eb, "median"), "mean": difference_interval(ea, eb, "mean"),
-          "episodes": [len(ea), len(eb)]}
+  out = {"median": difference_interval(ea, eb, "median"), "mean": difference_interval(ea, eb, "mean"),
+         "episodes": [len(ea), len(eb)]}
+  if (pairs := paired_episodes(a, b)) is not None:
+    out["paired"] = paired_difference_interval(*pairs)
+  return out
+
+
+def paired_episodes(a: dict, b: dict) -> tuple[list[float], list[float]] | None:
+  """The two evaluations' S in the same episode order, when every episode of one has its twin in
+  the other: the same seeds with as many episodes each. A seed's world i starts from the same state
+  in both (ReconfigEnv.reset_seeded), so episode i of a seed is the same start for either policy.
+  None where the seeds or a seed's episode count differ."""
+  sa, sb = a["seeds"], b["seeds"]
+  if set(sa) != set(sb) or any(len(sa[k]["S"]) != len(sb[k]["S"]) for k in sa):
+    return None
+  return [x for k in sa for x in sa[k]["S"]], [x for k in sa for x in sb[k]["S"]]
+
+
+def paired_difference_interval(a, b, level: float = 0.95, resamples: int = 10000, seed: int = 0) -> dict:
+  """mean(a - b) over episodes paired by their start, with a percentile bootstrap interval that
+  resamples the pairs, and the correlation of the two sides' S. Where the same start gives both
+  policies alike episodes (the CPU, whose rollouts are deterministic: 115 of 144 fly-walk-mount
+  starts ended alike, RESULTS.md session 42) the pairs' differences spread far less than the
+  episodes do, and this interval is the narrower; where they are uncorrelated (a GPU: 0.03 on 640
+  episodes, session 33) it is difference_interval's. Returns {"diff", "low", "high", "level",
+  "resamples", "correlation", "pairs"}; correlation is None where a side is constant."""
+  import numpy as np
+
+  if not 0.0 < level < 1.0:
+    raise EvaluationError(f"level must be in (0, 1), got {level!r}")
+  a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+  if a.size != b.size:
+    raise EvaluationError(f"paired_difference_interval needs as many episodes on each side, got {a.size} and {b.size}")
+  if a.size < 2:
+    raise EvaluationError(f"paired_difference_interval needs at least 2 pairs, got {a.size}")
+  d, rng = a - b, np.random.default_rng(seed)
+  means = np.empty(resamples)
+  for lo in range(0, resamples, 1000):
+    n = min(1000, resamples - lo)
+    means[lo:lo + n] = d[rng.integers(0, d.size, (n, d.size))].mean(axis=1)
+  q = (1.0 - level) / 2.0
+  low, high = np.quantile(means, [q, 1.0 - q])
+  corr = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else None
+  return {"diff": float(d.mean()), "low": float(low), "high": float(high), "level": level, "resamples": resamples,
+          "correlation": corr, "pairs": int(d.size)}
 
 
 def format_difference(r: dict) -> str:
@@ -272,16 +316,22 @@ def format_difference(r: dict) -> str:
 
 
 def format_lead(d: dict) -> str:
-  """A lead() as text: 'L% bootstrap intervals over N and M episodes: median ..., mean ...'."""
-  return (f"{d['median']['level']:.0%} bootstrap intervals over {d['episodes'][0]} and {d['episodes'][1]} episodes: "
+  """A lead() as text: 'L% bootstrap intervals over N and M episodes: median ..., mean ...', and the
+  paired interval where the episodes pair up."""
+  text = (f"{d['median']['level']:.0%} bootstrap intervals over {d['episodes'][0]} and {d['episodes'][1]} episodes: "
           f"median {format_difference(d['median'])}, mean {format_difference(d['mean'])}")
+  if p := d.get("paired"):
+    r = "n/a" if p["correlation"] is None else f"{p['correlation']:.2f}"
+    text += f"; paired by start ({p['pairs']} pairs, correlation {r}): mean {format_difference(p)}"
+  return text
 
 
 def difference_interval(a, b, statistic: str = "median", level: float = 0.95, resamples: int = 10000,
                         seed: int = 0) -> dict:
   """statistic(a) - statistic(b) for two sets of episodes' S, with a percentile bootstrap interval
-  at `level` (each set resampled on its own: two policies' episodes from the same start states were
-  found uncorrelated, 0.03 on 640 fly-walk-mount episodes, so pairing them gains nothing).
+  at `level`, each set resampled on its own. On a GPU two policies' episodes from the same start
+  states were found uncorrelated (0.03 on 640 fly-walk-mount episodes), so this is the interval that
+  always applies; paired_difference_interval is the tighter one where episodes pair up.
   statistic: "median" or "mean". Returns {"diff", "low", "high", "level", "resamples"}."""
   import numpy as np
 

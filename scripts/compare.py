@@ -17,8 +17,11 @@ exit, 3.6 m short of the drone's sub-task, which the task's 2-m rule never reach
 
 The spread of S across episodes is often as large as the gap between two policies, so the JSON
 also has "hierarchy_minus" (for the best primitive and each heuristic row: the difference of the
-medians and of the means over every episode, each with a 95% bootstrap interval) and
-"hierarchy_beats_at_95" (that interval above 0), printed under the table.
+medians and of the means over every episode, each with a 95% bootstrap interval; where both rows
+cover the same starts, i.e. the same seeds with as many episodes each, also the mean's interval over
+episodes paired by start) and "hierarchy_beats_at_95" (that interval above 0), printed under the
+table. Pairing narrows the interval where a start gives both policies alike episodes (the CPU's
+deterministic rollouts); on a GPU they were found uncorrelated and both intervals agree.
 
 Saved evaluations (e.g. run in parallel on a GPU machine, on disjoint seeds) compare without
 rolling anything out; the files of one name are pooled over their seeds:
@@ -101,9 +104,10 @@ def table(task_id: str, runs: dict, summary: dict) -> str:
       lines.append(f"Hierarchy minus {other}, {format_lead(d)}.")
     s = summary.get("hierarchy_beats_at_95")
     if s is not None:
-      lines.append(f"Beats at 95% (interval above 0), by the median / the mean: the best primitive "
-                   f"{s['best_primitive']['median']} / {s['best_primitive']['mean']}, the heuristic "
-                   f"{s['heuristic']['median']} / {s['heuristic']['mean']}.")
+      lines.append(f"Beats at 95% (interval above 0), by the median / the mean / the paired mean: the best primitive "
+                   f"{s['best_primitive']['median']} / {s['best_primitive']['mean']} / "
+                   f"{s['best_primitive'].get('paired')}, the heuristic {s['heuristic']['median']} / "
+                   f"{s['heuristic']['mean']} / {s['heuristic'].get('paired')}.")
   return "\n".join(lines) + "\n"
 
 
@@ -136,11 +140,13 @@ def verdicts(runs: dict) -> dict:
   summary["hierarchy_minus"] = minus
 
   def above_0(names, stat):  # None where a side has no row, or a row has no interval
-    if not names or any(o not in minus for o in names):
+    if not names or any(o not in minus or stat not in minus[o] for o in names):
       return None
     return all(minus[o][stat]["low"] > 0 for o in names)
 
-  summary["hierarchy_beats_at_95"] = {k: {stat: above_0(v, stat) for stat in ("median", "mean")} for k, v in others.items()}
+  # "paired": the mean's interval over episodes paired by start, where both rows cover the same ones
+  summary["hierarchy_beats_at_95"] = {k: {stat: above_0(v, stat) for stat in ("median", "mean", "paired")}
+                                      for k, v in others.items()}
   return summary
 
 
@@ -212,7 +218,13 @@ def main(argv=None) -> int:
         p.error(f"--{flag} has no effect with --evaluations (saved evaluations are compared as they are)")
     runs = load_evaluations(p, args.evaluations)
     task_id = next(iter(runs.values()))["task"]
-    args.task = args.task or task_id  # a task file (--task PATH.py) is named by its id in the JSONs
+    if args.task is None:  # a task file's evaluations name its id, which only --task PATH.py resolves
+      from tasks import list_tasks
+
+      if task_id not in list_tasks():
+        p.error(f"--evaluations are of task {task_id!r}, which is not registered (registered: {', '.join(list_tasks())}): "
+                "give the task file they were run with, --task PATH.py[:NAME]")
+      args.task = task_id
   if args.policy is None and args.evaluations is None:
     p.error("--policy is required (or --evaluations)")
   task = resolve_task(p, args)

@@ -14,7 +14,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
-from l2r_warp.evaluation import EvaluationError, difference_interval, format_difference, lead, pool, summarize  # noqa: E402
+from l2r_warp.evaluation import (EvaluationError, difference_interval, format_difference, format_lead, lead,  # noqa: E402
+                                 paired_difference_interval, paired_episodes, pool, summarize)
 
 
 def fake_eval(mode, seeds: dict, policy="run", device="cpu", horizon=40.0, switches=1):
@@ -60,6 +61,43 @@ def test_difference_interval_refuses_bad_input():
     difference_interval([0.1, 0.2], [0.1, 0.2], level=95)
   with pytest.raises(EvaluationError, match="at least 2 episodes on each side, got 1 and 2"):
     difference_interval([0.1], [0.1, 0.2])
+
+
+def test_paired_interval_matches_the_closed_form_and_sees_what_the_unpaired_cannot():
+  """Two policies whose episodes from the same start end alike (the CPU's deterministic rollouts),
+  the first 0.004 ahead: the pairs' differences have sd 0.02, so the paired mean's 95% half-width is
+  1.96 x 0.02 / sqrt(n); the unpaired interval sees the episodes' spread of 0.1 and includes 0."""
+  rng = np.random.default_rng(2)
+  n = 2000
+  b = rng.normal(0.45, 0.1, n)
+  a = b + 0.004 + rng.normal(0.0, 0.02, n)
+  p = paired_difference_interval(a, b, resamples=4000)
+  assert p["diff"] == pytest.approx(float((a - b).mean()), abs=1e-12) and p["pairs"] == n
+  half = (p["high"] - p["low"]) / 2
+  closed = 1.96 * float((a - b).std(ddof=1)) / math.sqrt(n)
+  assert abs(half / closed - 1) < 0.1, (half, closed)
+  assert p["low"] > 0
+  # correlation: var(b) / sqrt(var(b) (var(b) + 0.02^2)) = 0.1 / sqrt(0.0104) = 0.981
+  assert p["correlation"] == pytest.approx(0.1 / math.sqrt(0.0104), abs=0.01)
+  u = difference_interval(a, b, "mean", resamples=4000)
+  assert u["low"] < 0 < u["high"]
+  # the same through lead(): evaluations over the same seeds and episode counts pair up
+  ea = fake_eval("hierarchy", {0: a[:1000], 1: a[1000:]})
+  eb = fake_eval("heuristic", {0: b[:1000], 1: b[1000:]})
+  d = lead(ea, eb)
+  assert d["paired"]["low"] > 0 and d["mean"]["low"] < 0
+  assert "paired by start (2000 pairs, correlation 0.98): mean +0.00" in format_lead(d)
+  # other seeds or another episode count: no pairs, no paired interval
+  assert paired_episodes(ea, fake_eval("heuristic", {0: b[:1000], 2: b[1000:]})) is None
+  assert "paired" not in lead(ea, fake_eval("heuristic", {0: b[:1000], 1: b[1000:1999]}))
+  with pytest.raises(EvaluationError, match="as many episodes on each side, got 3 and 2"):
+    paired_difference_interval([0.1, 0.2, 0.3], [0.1, 0.2])
+  with pytest.raises(EvaluationError, match="at least 2 pairs, got 1"):
+    paired_difference_interval([0.1], [0.2])
+  with pytest.raises(EvaluationError, match=r"level must be in \(0, 1\), got 95"):
+    paired_difference_interval([0.1, 0.2], [0.1, 0.2], level=95)
+  # a constant side has no correlation
+  assert paired_difference_interval([0.5, 0.5, 0.5], [0.1, 0.2, 0.3], resamples=100)["correlation"] is None
 
 
 def test_pool_joins_seeds_and_recomputes_the_summary():
@@ -116,8 +154,11 @@ def test_compare_saved_evaluations(tmp_path, capsys):
   assert c["hierarchy_beats"] == {"best_primitive": True, "heuristic": True}
   d = c["hierarchy_minus"]["heuristic"]
   assert d["episodes"] == [400, 400] and 0 < d["mean"]["low"] < 0.03 < d["mean"]["high"] < 0.04
-  assert c["hierarchy_beats_at_95"] == {"best_primitive": {"median": True, "mean": True},
-                                        "heuristic": {"median": True, "mean": True}}
+  # the rows cover the same starts, so the paired interval is there too (independent draws here: it
+  # agrees with the unpaired one)
+  assert abs(d["paired"]["correlation"]) < 0.15 and d["paired"]["diff"] == pytest.approx(d["mean"]["diff"])
+  assert c["hierarchy_beats_at_95"] == {"best_primitive": {"median": True, "mean": True, "paired": True},
+                                        "heuristic": {"median": True, "mean": True, "paired": True}}
   assert "Hierarchy minus heuristic, 95% bootstrap intervals over 400 and 400 episodes" in (tmp_path / "c.md").read_text()
   # one episode a side gives no interval, and no verdict at 95%, but the table still comes out
   one = {n: tmp_path / f"{n}_1.json" for n in ("h", "r")}
@@ -125,16 +166,20 @@ def test_compare_saved_evaluations(tmp_path, capsys):
   one["r"].write_text(json.dumps(fake_eval("heuristic", {0: [0.4]})))
   assert compare_main(["--evaluations", f"hierarchy={one['h']}", f"heuristic={one['r']}", "--json", str(out)]) == 0
   c1 = json.loads(out.read_text())
-  assert c1["hierarchy_minus"] == {} and c1["hierarchy_beats_at_95"]["heuristic"] == {"median": None, "mean": None}
+  assert c1["hierarchy_minus"] == {} and c1["hierarchy_beats_at_95"]["heuristic"] == {"median": None, "mean": None,
+                                                                                               "paired": None}
   assert c1["hierarchy_beats"] == {"best_primitive": None, "heuristic": True}
   # refusals, by name: a name that is not a row kind, a mode the name does not say, seeds that differ,
-  # a rollout flag that would do nothing
+  # a rollout flag that would do nothing, a task file's evaluations without the task file
+  filed = tmp_path / "filed.json"
+  filed.write_text(json.dumps({**fake_eval("hierarchy", {0: [0.5, 0.6]}), "task": "fly-walk-mount-yaw"}))
   for argv, msg in (([f"best={pair('h')}"], "the name must be 'hierarchy', or start with"),
                     ([f"hierarchy={pair('r')}"], "is a 'heuristic' evaluation, the name says 'hierarchy'"),
                     ([f"hierarchy={pair('h')}", f"heuristic={files['r', 'a']}"], "heuristic has seeds [0, 1], hierarchy has [0, 1, 2, 3]"),
                     ([f"hierarchy={pair('h')}", "--seeds", "5"], "--seeds has no effect with --evaluations"),
                     ([f"hierarchy={pair('h')}", "--task", "car-leg-stairs"], "but the evaluations are of 'fly-walk-mount'"),
                     ([f"hierarchy={tmp_path / 'none.json'}"], "cannot read"),
+                    ([f"hierarchy={filed}"], "task 'fly-walk-mount-yaw', which is not registered (registered: fly-walk-mount, "),
                     ([f"hierarchy={pair('h')}", f"heuristic={pair('r')}", f"heuristic={pair('r')}"], "the name 'heuristic' is given twice")):
     capsys.readouterr()
     with pytest.raises(SystemExit):

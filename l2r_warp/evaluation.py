@@ -215,6 +215,19 @@ def transition_warning(results: dict) -> str | None:
           "robot's weight (README, 'Using the simulator')")
 
 
+def repeated_episode_warning(results: dict) -> str | None:
+  """A line for the user when every episode of an evaluation ended at the same S: where the task
+  starts every world alike (fly-walk-mount has no start randomisation) and the device's rollouts are
+  deterministic (the CPU), N episodes are one, repeated, and their spread says nothing (RESULTS.md,
+  session 41). None when the episodes differ, or there is only one."""
+  S = episodes(results)
+  if len(S) < 2 or max(S) - min(S) > 1e-9:
+    return None
+  return (f"warning: all {len(S)} episodes ended at the same S ({S[0]:.4f}): if the task starts every world alike "
+          "and the rollouts are deterministic (the CPU), they are one episode repeated; spread the start with a task "
+          "file (e.g. start_yaw, as docs/evaluations/fly-walk-mount/2026-12-24-cpu-s41/fwm_yaw.py)")
+
+
 # what makes two evaluations the same policy measured the same way (seeds aside)
 POOL_KEYS = ("task", "mode", "policy", "subtask", "start_subtask", "controllers", "lookahead", "scheduler_checkpoint",
              "primitive_checkpoints", "L_map", "horizon_s", "device")

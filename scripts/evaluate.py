@@ -18,6 +18,11 @@ and standard deviation across seeds, the mean S (per seed and over every episode
 switches made and where (x). --video FILE.mp4
 renders world 0's episode of the first seed with a tracking camera; --video FILE.usd records
 it as a USD stage instead (Newton's USD writer; open it in usdview, Omniverse or Blender).
+
+It warns when a transition timed out, and when every episode ended at the same S: a task that
+starts every world alike (fly-walk-mount) rolls out one episode N times on the CPU, whose
+rollouts are deterministic. For distinct CPU episodes spread the start with a task file, as
+docs/evaluations/fly-walk-mount/2026-12-24-cpu-s41/fwm_yaw.py does (start_yaw 0.03).
 """
 
 from __future__ import annotations
@@ -66,7 +71,7 @@ def subtask_entries(p: argparse.ArgumentParser, entries, flag: str, form: str, o
 
 def main(argv=None) -> int:
   from l2r_warp.cli import non_negative_int, positive, resolve_task
-  from l2r_warp.evaluation import MODES, EvaluationError, evaluate, transition_warning, write_json
+  from l2r_warp.evaluation import MODES, EvaluationError, evaluate, repeated_episode_warning, transition_warning, write_json
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_rollout_args(p)
@@ -108,9 +113,9 @@ def main(argv=None) -> int:
     print(f"[evaluate] wrote {args.video}: {results['video_frames']} frames of world 0")
   print(f"[evaluate] {task.id} {args.mode}: median S {results['median_S']:.3f} "
         f"(std across seeds {results['std_S_across_seeds']:.3f}) -> {args.json}")
-  warning = transition_warning(results)
-  if warning:
-    print(f"[evaluate] {warning}", file=sys.stderr)
+  for warning in (transition_warning(results), repeated_episode_warning(results)):
+    if warning:
+      print(f"[evaluate] {warning}", file=sys.stderr)
   return 0
 
 

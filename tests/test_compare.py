@@ -15,7 +15,8 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
 from l2r_warp.evaluation import (EvaluationError, difference_interval, format_difference, format_lead, lead,  # noqa: E402
-                                 paired_difference_interval, paired_episodes, pool, summarize)
+                                 paired_difference_interval, paired_episodes, pool, repeated_episode_warning,
+                                 summarize)
 
 
 def fake_eval(mode, seeds: dict, policy="run", device="cpu", horizon=40.0, switches=1):
@@ -100,6 +101,15 @@ def test_paired_interval_matches_the_closed_form_and_sees_what_the_unpaired_cann
   assert paired_difference_interval([0.5, 0.5, 0.5], [0.1, 0.2, 0.3], resamples=100)["correlation"] is None
 
 
+def test_episodes_that_all_ended_alike_are_flagged():
+  """On the CPU fly-walk-mount's episodes from the map's start are one episode repeated: every world
+  of every seed ends at the same S. The evaluation says so; varied episodes, or a single one, do not."""
+  same = fake_eval("hierarchy", {0: [0.4368, 0.4368], 1: [0.4368, 0.4368]})
+  assert "all 4 episodes ended at the same S (0.4368)" in repeated_episode_warning(same)
+  assert repeated_episode_warning(fake_eval("hierarchy", {0: [0.4368, 0.4368], 1: [0.4368, 0.4369]})) is None
+  assert repeated_episode_warning(fake_eval("hierarchy", {0: [0.4368]})) is None
+
+
 def test_pool_joins_seeds_and_recomputes_the_summary():
   a = fake_eval("heuristic", {0: [0.1, 0.2, 0.9], 1: [0.3, 0.4, 0.5]})
   b = fake_eval("heuristic", {2: [0.6, 0.7, 0.8]})
@@ -169,6 +179,11 @@ def test_compare_saved_evaluations(tmp_path, capsys):
   assert c1["hierarchy_minus"] == {} and c1["hierarchy_beats_at_95"]["heuristic"] == {"median": None, "mean": None,
                                                                                                "paired": None}
   assert c1["hierarchy_beats"] == {"best_primitive": None, "heuristic": True}
+  # a row whose episodes all ended alike is flagged under the table
+  one["r"].write_text(json.dumps(fake_eval("heuristic", {0: [0.4, 0.4]})))
+  one["h"].write_text(json.dumps(fake_eval("hierarchy", {0: [0.5, 0.6]})))
+  assert compare_main(["--evaluations", f"hierarchy={one['h']}", f"heuristic={one['r']}", "--json", str(out)]) == 0
+  assert "heuristic: warning: all 2 episodes ended at the same S (0.4000)" in capsys.readouterr().out
   # refusals, by name: a name that is not a row kind, a mode the name does not say, seeds that differ,
   # a rollout flag that would do nothing, a task file's evaluations without the task file
   filed = tmp_path / "filed.json"

@@ -228,6 +228,12 @@ def repeated_episode_warning(results: dict) -> str | None:
           "file (e.g. start_yaw, as docs/evaluations/fly-walk-mount/2026-12-24-cpu-s41/fwm_yaw.py)")
 
 
+def evaluation_warnings(results: dict) -> list[str]:
+  """What an evaluation should tell its user (evaluate.py prints them, compare.py's table lists
+  them): timed-out transitions, and episodes that all ended alike."""
+  return [w for w in (transition_warning(results), repeated_episode_warning(results)) if w]
+
+
 # what makes two evaluations the same policy measured the same way (seeds aside)
 POOL_KEYS = ("task", "mode", "policy", "subtask", "start_subtask", "controllers", "lookahead", "scheduler_checkpoint",
              "primitive_checkpoints", "L_map", "horizon_s", "device")
@@ -311,13 +317,9 @@ def paired_difference_interval(a, b, level: float = 0.95, resamples: int = 10000
     raise EvaluationError(f"paired_difference_interval needs as many episodes on each side, got {a.size} and {b.size}")
   if a.size < 2:
     raise EvaluationError(f"paired_difference_interval needs at least 2 pairs, got {a.size}")
-  d, rng = a - b, np.random.default_rng(seed)
-  means = np.empty(resamples)
-  for lo in range(0, resamples, 1000):
-    n = min(1000, resamples - lo)
-    means[lo:lo + n] = d[rng.integers(0, d.size, (n, d.size))].mean(axis=1)
-  q = (1.0 - level) / 2.0
-  low, high = np.quantile(means, [q, 1.0 - q])
+  d = a - b
+  low, high = _percentile_interval(lambda rng, n: d[rng.integers(0, d.size, (n, d.size))].mean(axis=1),
+                                   resamples, level, seed)
   corr = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else None
   return {"diff": float(d.mean()), "low": float(low), "high": float(high), "level": level, "resamples": resamples,
           "correlation": corr, "pairs": int(d.size)}
@@ -356,14 +358,26 @@ def difference_interval(a, b, statistic: str = "median", level: float = 0.95, re
   a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
   if a.size < 2 or b.size < 2:
     raise EvaluationError(f"difference_interval needs at least 2 episodes on each side, got {a.size} and {b.size}")
-  f, rng = stats[statistic], np.random.default_rng(seed)
-  d = np.empty(resamples)
-  for lo in range(0, resamples, 1000):  # in blocks: 1000 x episodes at a time
-    n = min(1000, resamples - lo)
-    d[lo:lo + n] = f(a[rng.integers(0, a.size, (n, a.size))], axis=1) - f(b[rng.integers(0, b.size, (n, b.size))], axis=1)
-  q = (1.0 - level) / 2.0
-  low, high = np.quantile(d, [q, 1.0 - q])
+  f = stats[statistic]
+  low, high = _percentile_interval(
+    lambda rng, n: f(a[rng.integers(0, a.size, (n, a.size))], axis=1) - f(b[rng.integers(0, b.size, (n, b.size))], axis=1),
+    resamples, level, seed)
   return {"diff": float(f(a) - f(b)), "low": float(low), "high": float(high), "level": level, "resamples": resamples}
+
+
+def _percentile_interval(draw, resamples: int, level: float, seed: int) -> tuple[float, float]:
+  """The `level` percentile interval of `resamples` bootstrap statistics; draw(rng, n) returns n of
+  them. They are drawn in blocks of 1000 (1000 x episodes at a time), from one generator seeded
+  with `seed`, so an interval is reproducible."""
+  import numpy as np
+
+  rng, stats = np.random.default_rng(seed), np.empty(resamples)
+  for lo in range(0, resamples, 1000):
+    n = min(1000, resamples - lo)
+    stats[lo:lo + n] = draw(rng, n)
+  q = (1.0 - level) / 2.0
+  low, high = np.quantile(stats, [q, 1.0 - q])
+  return float(low), float(high)
 
 
 def _record_world0(senv, path: str, fps: int, finished: torch.Tensor):

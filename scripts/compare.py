@@ -75,7 +75,7 @@ def training_table(training: dict) -> str:
 
 
 def table(task_id: str, runs: dict, summary: dict) -> str:
-  from l2r_warp.evaluation import format_lead, repeated_episode_warning, transition_warning
+  from l2r_warp.evaluation import evaluation_warnings, format_lead
 
   lines = [f"| {task_id} | median S | std across seeds | mean S | switches / episode | timed-out transitions | "
            "evaluation (s) |", "|---|---:|---:|---:|---:|---:|---:|"]
@@ -86,9 +86,7 @@ def table(task_id: str, runs: dict, summary: dict) -> str:
     timed_out = f"{r['transition_timeouts']} of {r['transitions']}" if "transitions" in r else "-"
     lines.append(f"| {name} | {r['median_S']:.4f} | {r['std_S_across_seeds']:.4f} | {mean} | {r['mean_switches']:.2f} | "
                  f"{timed_out} | {r.get('wall_clock_s', float('nan')):.0f} |")
-    for warning in (transition_warning(r), repeated_episode_warning(r)):
-      if warning:
-        warnings.append(f"{name}: {warning}")
+    warnings += [f"{name}: {w}" for w in evaluation_warnings(r)]
   if warnings:
     lines += [""] + warnings
   if summary.get("hierarchy_beats") is not None:

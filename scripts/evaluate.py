@@ -71,7 +71,7 @@ def subtask_entries(p: argparse.ArgumentParser, entries, flag: str, form: str, o
 
 def main(argv=None) -> int:
   from l2r_warp.cli import non_negative_int, positive, resolve_task
-  from l2r_warp.evaluation import MODES, EvaluationError, evaluate, repeated_episode_warning, transition_warning, write_json
+  from l2r_warp.evaluation import MODES, EvaluationError, evaluate, evaluation_warnings, write_json
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   add_rollout_args(p)
@@ -113,9 +113,8 @@ def main(argv=None) -> int:
     print(f"[evaluate] wrote {args.video}: {results['video_frames']} frames of world 0")
   print(f"[evaluate] {task.id} {args.mode}: median S {results['median_S']:.3f} "
         f"(std across seeds {results['std_S_across_seeds']:.3f}) -> {args.json}")
-  for warning in (transition_warning(results), repeated_episode_warning(results)):
-    if warning:
-      print(f"[evaluate] {warning}", file=sys.stderr)
+  for warning in evaluation_warnings(results):
+    print(f"[evaluate] {warning}", file=sys.stderr)
   return 0
 
 

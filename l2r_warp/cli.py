@@ -118,10 +118,29 @@ def resolve_task(p: argparse.ArgumentParser, args):
   except ValueError as err:
     p.error(str(err))
   device = getattr(args, "device", None)  # a CLI without --device (render) has none to check
-  if device is not None and not (device == "cpu" or device.startswith("cuda")):
-    p.error(f"--device must be cpu or cuda[:N], got {device!r}")
+  if device is not None and device != "cpu":
+    m = re.fullmatch(r"cuda(?::([0-9]+))?", device)
+    if not m:
+      p.error(f"--device must be cpu or cuda[:N], got {device!r}")
+    check_cuda_index(p, f"--device {device}", int(m[1] or 0),
+                     "; pass --device cpu (or leave --device out: cuda:0 when there is one, else cpu)")
   args.task = ref  # as given: subprocesses (--gpus) resolve it again
   return task
+
+
+def check_cuda_index(p: argparse.ArgumentParser, what: str, index: int, hint: str = "") -> None:
+  """parser.error unless CUDA device `index` exists here, as torch counts them (the learner's
+  tensors live there, so a CPU-only torch on a GPU machine cannot train on it either). Without it
+  Warp fails deep in the first launch with 'Invalid device identifier'."""
+  import torch
+
+  if index < 0:
+    p.error(f"{what}: a CUDA device index must be >= 0")
+  n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+  if n == 0:
+    p.error(f"{what}: this machine has no CUDA device that torch {torch.__version__} can use{hint}")
+  if index >= n:
+    p.error(f"{what}: this machine has {n} CUDA device{'s' if n > 1 else ''}, cuda:0 to cuda:{n - 1}")
 
 
 def parse_copies(entries, n_subtasks: int, task_id: str, what: str = "--copy") -> dict[int, int]:

@@ -524,6 +524,10 @@ def test_primitive_train_cfg_refuses_a_bad_step_or_schedule():
    "--max-iterations 0 (the warm start alone) needs --init-controller"),
   (["--task", "car-leg-narrow", "--all-subtasks", "--configuration", "expert", "--max-iterations", "0"],
    "needs a warm start for every sub-task trained; car-leg-narrow declares none for sub-task 0 (plane)"),
+  (["--device", "cuda0"], "--device must be cpu or cuda[:N], got 'cuda0'"),
+  (["--device", "cuda:97"], "--device cuda:97: this machine has "),  # no CUDA device, or fewer than 98
+  (["--all-subtasks", "--gpus", "97"], "--gpus 97: this machine has "),
+  (["--all-subtasks", "--gpus", "-1"], "--gpus -1: a CUDA device index must be >= 0"),
 ])
 def test_train_primitive_rejects_bad_input(args, msg):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), *args], capture_output=True,

@@ -316,7 +316,7 @@ def train_one(args, task, subtask: int, run_dir: str):
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
-  from l2r_warp.cli import refuse_earlier_checkpoints, resolve_task
+  from l2r_warp.cli import check_cuda_index, refuse_earlier_checkpoints, resolve_task
 
   task = resolve_task(parser, args)
   K = len(task.subtasks)
@@ -326,6 +326,8 @@ def main(argv=None) -> int:
     parser.error("--resume needs --run-name (the run to continue)")
   if args.gpus is not None and not args.all_subtasks:
     parser.error("--gpus goes with --all-subtasks")
+  for gpu in args.gpus or ():
+    check_cuda_index(parser, f"--gpus {gpu}", gpu, "; leave --gpus out to train the primitives one after another")
   subtasks = range(K) if args.all_subtasks else [args.subtask or 0]
   check_init_flags(parser, args, task, subtasks)
   run_name = args.run_name or time.strftime("%Y%m%d-%H%M%S")

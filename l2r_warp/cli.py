@@ -117,15 +117,20 @@ def resolve_task(p: argparse.ArgumentParser, args):
     task = get_task(ref)
   except ValueError as err:
     p.error(str(err))
-  device = getattr(args, "device", None)  # a CLI without --device (render) has none to check
-  if device is not None and device != "cpu":
-    m = re.fullmatch(r"cuda(?::([0-9]+))?", device)
-    if not m:
-      p.error(f"--device must be cpu or cuda[:N], got {device!r}")
-    check_cuda_index(p, f"--device {device}", int(m[1] or 0),
-                     "; pass --device cpu (or leave --device out: cuda:0 when there is one, else cpu)")
+  check_device(p, getattr(args, "device", None))  # a CLI without --device (render) has none to check
   args.task = ref  # as given: subprocesses (--gpus) resolve it again
   return task
+
+
+def check_device(p: argparse.ArgumentParser, device: str | None) -> None:
+  """parser.error unless --device is None (the default), cpu, or cuda[:N] of a device this machine has."""
+  if device is None or device == "cpu":
+    return
+  m = re.fullmatch(r"cuda(?::([0-9]+))?", device)
+  if not m:
+    p.error(f"--device must be cpu or cuda[:N], got {device!r}")
+  check_cuda_index(p, f"--device {device}", int(m[1] or 0),
+                   "; pass --device cpu (or leave --device out: cuda:0 when there is one, else cpu)")
 
 
 def check_cuda_index(p: argparse.ArgumentParser, what: str, index: int, hint: str = "") -> None:

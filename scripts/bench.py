@@ -25,12 +25,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-
-def positive(v: str) -> int:
-  iv = int(v)
-  if iv < 1:
-    raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
-  return iv
+from l2r_warp.cli import check_device, positive  # noqa: E402  (l2r_warp from the repository root, as above)
 
 
 def parse_args(argv=None):
@@ -56,7 +51,9 @@ def parse_args(argv=None):
                  "so worlds switch and run transitions; its physics steps/s against the raw step")
   p.add_argument("--njmax", type=positive, default=128, help="constraint rows per world (both figures)")
   p.add_argument("--nconmax", type=positive, default=None, help="contacts per world (both figures)")
-  return p.parse_args(argv)
+  args = p.parse_args(argv)
+  check_device(p, args.device)
+  return args
 
 
 def _sync(device: str):

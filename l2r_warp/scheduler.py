@@ -157,11 +157,17 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   a_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
   actor = ControlActor(obs, cfg["obs_groups"], "actor", env.num_actions, act_joint=sim.act_lock.tolist(),
                        num_locks=sim.num_locks, **a_cfg).to(sim.torch_device)
-  actor.load_state_dict(ckpt["actor_state_dict"])
   d_cfg = cfg["algorithm"].get("design_cfg", {})
   design = DesignTails(obs["task"].shape[-1], joint_ranges(sim), hidden=d_cfg.get("hidden_dims", (512, 512, 512)),
                        activation=d_cfg.get("activation", "elu")).to(sim.torch_device)
-  design.load_state_dict(ckpt["design_state_dict"])
+  for module, key in ((actor, "actor_state_dict"), (design, "design_state_dict")):
+    try:
+      module.load_state_dict(ckpt[key])
+    except RuntimeError as err:  # torch's size mismatch: a primitive of another robot or observation
+      infos = ckpt.get("infos") or {}
+      first = next((ln.strip() for ln in str(err).splitlines() if "size mismatch" in ln), str(err).splitlines()[0])
+      raise ValueError(f"{path} is a primitive of task {infos.get('task', '?')!r} (sub-task {infos.get('subtask', '?')}), "
+                       f"whose observations or actions differ from those of task {env.task.id!r}: {first}") from None
   # the configuration is the design tails' output at the primitive's sub-task start, or the
   # fixed one it was trained with (train/primitive.py --configuration expert)
   fixed = ckpt.get("fixed_design")

@@ -596,6 +596,25 @@ def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
     assert res.returncode == 2 and msg in res.stderr, res.stderr
 
 
+def test_another_tasks_primitives_are_refused_by_name(tmp_path):
+  """A run whose primitives belong to another task (here car-leg-stairs' 20 actuators under
+  fly-walk-mount's 28) is refused with exit status 2, naming the checkpoint, the task it was trained
+  on and the first size that differs, by the scheduler's training and by the evaluation alike,
+  instead of torch's load_state_dict traceback."""
+  env = dict(os.environ, PYTHONPATH=ROOT)
+  stairs = os.path.join(ROOT, "pretrained", "car-leg-stairs")
+  says = ("subtask_0/model_0.pt is a primitive of task 'car-leg-stairs' (sub-task 0), whose observations or actions "
+          "differ from those of task 'fly-walk-mount': size mismatch for act_joint")
+  for cmd in (["train/scheduler.py", "--primitives", stairs, "--num-envs", "2", "--log-dir", str(tmp_path),
+               "--run-name", "r"],
+              ["scripts/evaluate.py", "--policy", stairs, "--mode", "heuristic", "--episodes", "1", "--seconds", "0.04",
+               "--json", str(tmp_path / "e.json")]):
+    res = subprocess.run([sys.executable, os.path.join(ROOT, cmd[0]), "--task", "fly-walk-mount", "--device", "cpu",
+                          *cmd[1:]], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 2 and says in res.stderr, res.stderr
+  assert not os.listdir(tmp_path)  # nothing written
+
+
 def test_scheduler_init_defaults_to_the_heuristic_warm_start():
   """--init unset: a new scheduler starts from the heuristic's warm start (it beat the uniform start
   in both GPU runs that had either, RESULTS.md), --resume continues its checkpoint (no warm start),

@@ -89,6 +89,11 @@ def check_init_args(p: argparse.ArgumentParser, args, prefix: str = "") -> None:
       p.error(f"--{prefix}{flag} {value} needs --{prefix}init heuristic (got {args.init})")
 
 
+class BadPrimitives(ValueError):
+  """--primitives names a run whose primitives this task cannot load (none there, another task's,
+  another observation layout); main() turns it into argparse's exit status 2."""
+
+
 def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   import torch
 
@@ -100,7 +105,10 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
   # per rank: its worlds and the warm start's exploration draws differ (rank 0 keeps --seed, which
   # learn() broadcasts)
   rank_seed = args.seed + 7919 * rank
-  senv = make_scheduler_env(task, primitives_dir, num_envs, device, rank_seed, args.interval, args.switch_penalty)
+  try:
+    senv = make_scheduler_env(task, primitives_dir, num_envs, device, rank_seed, args.interval, args.switch_penalty)
+  except (ValueError, FileNotFoundError) as e:  # the checks of the primitives it loads (as evaluate.py's)
+    raise BadPrimitives(f"--primitives {primitives_dir!r}: {e}") from None
   ppo = ppo_overrides(args)
   cfg = scheduler_train_cfg(senv.K, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval,
                             hidden=(256, 256) if args.small else (1024, 1024), **ppo)
@@ -152,7 +160,10 @@ def main(argv=None) -> int:
     args.primitives, "scheduler")
   if not args.resume:
     refuse_earlier_checkpoints(parser, [out])
-  train_scheduler(args, task, args.primitives, out)
+  try:
+    train_scheduler(args, task, args.primitives, out)
+  except BadPrimitives as e:
+    parser.error(str(e))
   return 0
 
 

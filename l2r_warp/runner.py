@@ -143,10 +143,13 @@ def compact_checkpoint(src: str, dst: str, copy_compact: bool = False) -> str:
   return dst
 
 
-def check_state_shapes(path: str, ckpt: dict, modules: dict) -> None:
+def check_state_shapes(path: str, ckpt: dict, modules: dict, task_id: str | None = None, what: str = "--resume",
+                       hint: str = "") -> None:
   """Raise ValueError naming the first tensor of checkpoint `path` whose shape differs from this run's
-  network (e.g. a run resumed without the --small it was trained with), instead of torch's wall of
-  size mismatches halfway through loading. `modules` maps a checkpoint key to the module it loads into."""
+  network, instead of torch's wall of size mismatches halfway through loading. `modules` maps a
+  checkpoint key to the module it loads into. Where the checkpoint was trained on a task other than
+  `task_id` the message says so (its robot or observation differ); otherwise it ends with `hint`
+  (e.g. --resume's: the --small it was trained with)."""
   for key, module in modules.items():
     saved = ckpt.get(key)
     if module is None or saved is None:
@@ -155,9 +158,15 @@ def check_state_shapes(path: str, ckpt: dict, modules: dict) -> None:
     there = {k: tuple(v.shape) for k, v in saved.items() if hasattr(v, "shape")}
     if here != there:
       k = sorted(n for n in here.keys() | there.keys() if here.get(n) != there.get(n))[0]
-      raise ValueError(f"--resume: {path} does not fit this run's network: {key}[{k!r}] is "
-                       f"{there.get(k, 'absent')} there and {here.get(k, 'absent')} here; resume with the network "
-                       f"flags it was trained with (--small or not)")
+      shapes = f"{key}[{k!r}] is {there.get(k, 'absent')} there and {here.get(k, 'absent')} here"
+      infos = ckpt.get("infos") or {}
+      trained = infos.get("task")
+      if task_id is not None and trained is not None and trained != task_id:
+        sub = infos.get("subtask")
+        raise ValueError(f"{what}: {path} was trained on task {trained!r}"
+                         f"{'' if sub is None else f' (sub-task {sub})'}, whose robot or observations differ from "
+                         f"those of task {task_id!r}: {shapes}")
+      raise ValueError(f"{what}: {path} does not fit this run's network: {shapes}{hint}")
 
 
 def _card(device) -> str:
@@ -294,15 +303,22 @@ class AtomicRunner(OnPolicyRunner):
       info["prior_commands"] = prior_cmds
     return info
 
+  def check_fits(self, path: str, ckpt: dict | None = None, what: str = "load", hint: str = "") -> None:
+    """check_state_shapes of checkpoint `path` (`ckpt`: already loaded) against this runner's networks."""
+    if ckpt is None:
+      ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    check_state_shapes(path, ckpt, {"actor_state_dict": self.alg.get_policy(),
+                                    "critic_state_dict": getattr(self.alg, "_raw_critic", None),
+                                    "design_state_dict": getattr(self.alg, "design", None)},
+                       task_id=self.env.cfg.id, what=what, hint=hint)
+
   def resume(self, run_dir: str) -> str:
     path = latest_checkpoint(run_dir)
     if path is None:
       raise FileNotFoundError(f"--resume: no model_*.pt checkpoint in {run_dir}")
     ckpt = torch.load(path, map_location="cpu", weights_only=False)
     compact = ckpt.get("compact")
-    check_state_shapes(path, ckpt, {"actor_state_dict": self.alg.get_policy(),
-                                    "critic_state_dict": getattr(self.alg, "_raw_critic", None),
-                                    "design_state_dict": getattr(self.alg, "design", None)})
+    self.check_fits(path, ckpt, "--resume", "; resume with the network flags it was trained with (--small or not)")
     # a compact checkpoint has no optimizer state: the optimizers start afresh
     infos = self.load(path, load_cfg=WEIGHTS_ONLY if compact else None) or {}
     self.current_learning_iteration += 1

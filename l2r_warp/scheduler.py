@@ -28,7 +28,7 @@ from tensordict import TensorDict
 
 from l2r_warp.env import ReconfigEnv, checkpoint_joint_angles, require_joint_angles, require_lateral
 from l2r_warp.primitive import ControlActor, DesignTails, joint_ranges
-from l2r_warp.runner import check_ppo_step, checkpoint_infos, latest_checkpoint
+from l2r_warp.runner import check_ppo_step, check_state_shapes, checkpoint_infos, latest_checkpoint
 from l2r_warp.task import with_joint_angles
 
 
@@ -160,14 +160,10 @@ def load_primitive(path: str, env: ReconfigEnv, subtask: int) -> Primitive:
   d_cfg = cfg["algorithm"].get("design_cfg", {})
   design = DesignTails(obs["task"].shape[-1], joint_ranges(sim), hidden=d_cfg.get("hidden_dims", (512, 512, 512)),
                        activation=d_cfg.get("activation", "elu")).to(sim.torch_device)
-  for module, key in ((actor, "actor_state_dict"), (design, "design_state_dict")):
-    try:
-      module.load_state_dict(ckpt[key])
-    except RuntimeError as err:  # torch's size mismatch: a primitive of another robot or observation
-      infos = ckpt.get("infos") or {}
-      first = next((ln.strip() for ln in str(err).splitlines() if "size mismatch" in ln), str(err).splitlines()[0])
-      raise ValueError(f"{path} is a primitive of task {infos.get('task', '?')!r} (sub-task {infos.get('subtask', '?')}), "
-                       f"whose observations or actions differ from those of task {env.task.id!r}: {first}") from None
+  check_state_shapes(path, ckpt, {"actor_state_dict": actor, "design_state_dict": design}, task_id=env.task.id,
+                     what=f"primitive {subtask}")  # another task's primitive: by name, not torch's size mismatch
+  actor.load_state_dict(ckpt["actor_state_dict"])
+  design.load_state_dict(ckpt["design_state_dict"])
   # the configuration is the design tails' output at the primitive's sub-task start, or the
   # fixed one it was trained with (train/primitive.py --configuration expert)
   fixed = ckpt.get("fixed_design")

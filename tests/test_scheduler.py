@@ -2,6 +2,7 @@
 interval, and a tiny end-to-end pipeline through train/pipeline.py and scripts/evaluate.py."""
 
 import ctypes.util
+import glob
 import json
 import os
 import subprocess
@@ -599,20 +600,29 @@ def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
 def test_another_tasks_primitives_are_refused_by_name(tmp_path):
   """A run whose primitives belong to another task (here car-leg-stairs' 20 actuators under
   fly-walk-mount's 28) is refused with exit status 2, naming the checkpoint, the task it was trained
-  on and the first size that differs, by the scheduler's training and by the evaluation alike,
-  instead of torch's load_state_dict traceback."""
+  on and the first tensor whose size differs, by the scheduler's training, the evaluation and the
+  export alike, instead of torch's load_state_dict traceback; nothing is written."""
   env = dict(os.environ, PYTHONPATH=ROOT)
   stairs = os.path.join(ROOT, "pretrained", "car-leg-stairs")
-  says = ("subtask_0/model_0.pt is a primitive of task 'car-leg-stairs' (sub-task 0), whose observations or actions "
-          "differ from those of task 'fly-walk-mount': size mismatch for act_joint")
+  says = ("subtask_0/model_0.pt was trained on task 'car-leg-stairs' (sub-task 0), whose robot or observations "
+          "differ from those of task 'fly-walk-mount': actor_state_dict[")
   for cmd in (["train/scheduler.py", "--primitives", stairs, "--num-envs", "2", "--log-dir", str(tmp_path),
                "--run-name", "r"],
               ["scripts/evaluate.py", "--policy", stairs, "--mode", "heuristic", "--episodes", "1", "--seconds", "0.04",
-               "--json", str(tmp_path / "e.json")]):
+               "--json", str(tmp_path / "e.json")],
+              ["scripts/export_onnx.py", "--run", stairs, "--subtask", "0"]):
     res = subprocess.run([sys.executable, os.path.join(ROOT, cmd[0]), "--task", "fly-walk-mount", "--device", "cpu",
                           *cmd[1:]], capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 2 and says in res.stderr, res.stderr
   assert not os.listdir(tmp_path)  # nothing written
+  # the export checks what it was asked for before it writes a primitive's ONNX
+  exported = sorted(glob.glob(os.path.join(stairs, "subtask_*", "onnx", "*")))  # a user's earlier export stays
+  for flags, msg in ((["--subtask", "9"], "--subtask 9: " + stairs + " has no subtask_9/ (it has sub-tasks [0, 1])"),
+                     (["--hierarchy"], "--hierarchy: no scheduler checkpoint in " + os.path.join(stairs, "scheduler"))):
+    res = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "export_onnx.py"), "--task", "car-leg-stairs",
+                          "--run", stairs, "--device", "cpu", *flags], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 2 and msg in res.stderr, res.stderr
+    assert sorted(glob.glob(os.path.join(stairs, "subtask_*", "onnx", "*"))) == exported
 
 
 def test_scheduler_init_defaults_to_the_heuristic_warm_start():

@@ -717,10 +717,12 @@ def test_checkpoints_keep_their_joint_angle_layout(tmp_path):
     load_primitive(str(sub0), make_env(with_joint_angles(narrow, "sincos"), 2, device="cpu"), 0)
 
 
-def test_exported_hierarchy_runs_without_torch_models(tmp_path):
+def test_exported_hierarchy_runs_without_torch_models(tmp_path, capsys):
   """export_hierarchy + OnnxHierarchy: the scheduler's choice and each control tail's action
   from onnxruntime equal torch's, and a rollout driven by the ONNX files alone matches the
-  torch SchedulerEnv rollout (same seed, same choices, qpos within 1e-3 after 6 steps)."""
+  torch SchedulerEnv rollout (same seed, same choices, qpos within 1e-3 after 6 steps).
+  `python -m l2r_warp.onnx_runner` reports the same rollout's S and refuses a directory without
+  hierarchy.json and a task whose control inputs differ."""
   import numpy as np
 
   from l2r_warp.export import ControlHead, export_hierarchy
@@ -766,6 +768,28 @@ def test_exported_hierarchy_runs_without_torch_models(tmp_path):
 
   with pytest.raises(ValueError, match="as 'omit', the env as 'sincos'"):  # an env of the other state layout
     h.rollout(make_env(with_joint_angles(onnx_env.task, "sincos"), 2, device="cpu"), steps=1)
+
+  # its command line: S of each world's first episode from evaluate.py's seeded starts, here 6 control
+  # steps (0.24 s), equal to a rollout of the same starts by hand
+  from l2r_warp.onnx_runner import main as onnx_main
+
+  seeded = make_env("car-leg-narrow", 2, device="cpu")
+  seeded.reset_seeded([3], 2)
+  _, qpos = h.rollout(seeded, steps=6)
+  by_hand = (qpos[:, 0] - seeded.x_map_start) / seeded.L_map
+  assert onnx_main([str(tmp_path / "hier"), "--num-envs", "2", "--seconds", "0.24", "--seed", "3", "--device", "cpu",
+                    "--json", str(tmp_path / "run.json")]) == 0
+  with open(tmp_path / "run.json") as f:
+    out = json.load(f)
+  assert out["task"] == "car-leg-narrow" and out["horizon_s"] == pytest.approx(0.24) and len(out["choices"][0]) == 2
+  np.testing.assert_allclose(out["S"], by_hand, atol=1e-4)
+  for argv, says in (([str(tmp_path)], "has no hierarchy.json"),
+                     ([str(tmp_path / "hier"), "--task", "fly-walk-mount"], "was exported for task 'car-leg-narrow', whose "
+                      "control inputs")):
+    with pytest.raises(SystemExit) as exit_:
+      onnx_main([*argv, "--num-envs", "1", "--device", "cpu"])
+    assert exit_.value.code == 2
+    assert says in capsys.readouterr().err
 
 
 def test_results_table_names_what_a_resumed_training_continued():

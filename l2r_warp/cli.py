@@ -108,6 +108,14 @@ def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations:
                       "--max-iterations)")
 
 
+def require_checkpoints(p: argparse.ArgumentParser, dirs, where: str) -> None:
+  """parser.error unless each of `dirs`, which --resume continues, holds a model_<it>.pt: before
+  any env is built. `where` says how the flags made the directory."""
+  for d in dirs:
+    if latest_checkpoint(d) is None:
+      p.error(f"--resume: no model_*.pt checkpoint in {d} ({where}); leave --resume out to start a new run")
+
+
 def resolve_task(p: argparse.ArgumentParser, args):
   """Validates --task and --device; returns the TaskSpec."""
   from tasks import DEFAULT_TASK, get_task

@@ -528,6 +528,8 @@ def test_primitive_train_cfg_refuses_a_bad_step_or_schedule():
   (["--device", "cuda:97"], "--device cuda:97: this machine has "),  # no CUDA device, or fewer than 98
   (["--all-subtasks", "--gpus", "97"], "--gpus 97: this machine has "),
   (["--all-subtasks", "--gpus", "-1"], "--gpus -1: a CUDA device index must be >= 0"),
+  (["--resume", "--run-name", "nope", "--log-dir", "/nonexistent-l2r-runs"],
+   "--resume: no model_*.pt checkpoint in /nonexistent-l2r-runs/car-leg-stairs/nope/subtask_0"),
 ])
 def test_train_primitive_rejects_bad_input(args, msg):
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "primitive.py"), *args], capture_output=True,

@@ -563,7 +563,9 @@ def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
                      (["--init", "uniform", "--init-decisions", "3"], "needs --init heuristic (got uniform)"),
                      (["--resume", "--init-lookahead", "4"], "--init-lookahead 4.0 needs --init heuristic"),
                      (["--init", "uniform", "--init-explore", "0.1"], "--init-explore 0.1 needs --init heuristic"),
-                     (["--init-explore", "1.5"], "--init-explore: must be a number in [0, 1], got 1.5")):
+                     (["--init-explore", "1.5"], "--init-explore: must be a number in [0, 1], got 1.5"),
+                     (["--resume"], f"--resume: no model_*.pt checkpoint in {tmp_path / 'scheduler'} "
+                      "(--primitives/scheduler, without --run-name)")):
     res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "scheduler.py"), "--task", "car-leg-narrow",
                           "--primitives", str(tmp_path), *flags], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and msg in res.stderr, res.stderr

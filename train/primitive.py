@@ -316,7 +316,7 @@ def train_one(args, task, subtask: int, run_dir: str):
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
-  from l2r_warp.cli import check_cuda_index, refuse_earlier_checkpoints, resolve_task
+  from l2r_warp.cli import check_cuda_index, refuse_earlier_checkpoints, require_checkpoints, resolve_task
 
   task = resolve_task(parser, args)
   K = len(task.subtasks)
@@ -334,6 +334,9 @@ def main(argv=None) -> int:
   run_dir = os.path.join(args.log_dir, task.id, run_name)
   if not args.resume:
     refuse_earlier_checkpoints(parser, [os.path.join(run_dir, f"subtask_{i}") for i in subtasks])
+  else:
+    require_checkpoints(parser, [os.path.join(run_dir, f"subtask_{i}") for i in subtasks],
+                        "--log-dir/<task>/--run-name/subtask_<i>")
   if args.gpus:
     return train_parallel(args, task, run_name, argv if argv is not None else sys.argv[1:])
   train_all(args, task, run_dir, subtasks)

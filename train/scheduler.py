@@ -150,7 +150,7 @@ def train_scheduler(args, task, primitives_dir: str, out_dir: str) -> str:
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
-  from l2r_warp.cli import refuse_earlier_checkpoints, resolve_task
+  from l2r_warp.cli import refuse_earlier_checkpoints, require_checkpoints, resolve_task
 
   task = resolve_task(parser, args)
   check_init_args(parser, args)
@@ -160,6 +160,9 @@ def main(argv=None) -> int:
     args.primitives, "scheduler")
   if not args.resume:
     refuse_earlier_checkpoints(parser, [out])
+  else:
+    require_checkpoints(parser, [out], "--log-dir/<task>/--run-name/scheduler" if args.run_name
+                        else "--primitives/scheduler, without --run-name")
   try:
     train_scheduler(args, task, args.primitives, out)
   except BadPrimitives as e:

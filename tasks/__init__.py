@@ -66,7 +66,12 @@ def import_file(path: str, what: str = "file"):
 def load_task_file(path: str, name: str | None = None) -> TaskSpec:
   """Imports a task file; returns its TaskSpec (the attribute NAME if given, else TASK, else the
   file's only module-level TaskSpec), known by id from then on. The same file again: the same spec."""
-  found = {k: v for k, v in vars(import_file(path, "task file")).items() if isinstance(v, TaskSpec)}
+  module = vars(import_file(path, "task file"))
+  found = {k: v for k, v in module.items() if isinstance(v, TaskSpec)}
+  asked = name or ("TASK" if "TASK" in module else None)
+  if asked in module and asked not in found:  # the name is there, but not a TaskSpec
+    raise ValueError(f"task file {path!r}: {asked} is of type {type(module[asked]).__name__}, not a TaskSpec "
+                     "(l2r_warp.task.TaskSpec)")
   if name is None:
     name = "TASK" if "TASK" in found else (next(iter(found)) if len(found) == 1 else None)
   if name is None or name not in found:

@@ -76,7 +76,9 @@ def test_a_task_file_of_ones_own(tmp_path):
   assert get_task(f"{tmp_path / 'two.py'}:STAIRS") is get_task("car-leg-stairs")  # a registered task by file
   (tmp_path / "clash.py").write_text("import dataclasses\nfrom tasks.car_leg import STAIRS\n"
                                      "TASK = dataclasses.replace(STAIRS, horizon=5.0)\n")
+  (tmp_path / "typo.py").write_text("from tasks.car_leg import STAIRS\nTASK = 'car-leg-stairs'\n")
   for ref, msg in [(str(tmp_path / "two.py"), "not exactly one TaskSpec; its TaskSpecs are \\['NARROW', 'STAIRS'\\]"),
+                   (str(tmp_path / "typo.py"), "TASK is of type str, not a TaskSpec"),  # not STAIRS, its only one
                    (f"{tmp_path / 'two.py'}:WALKER", "no TaskSpec named 'WALKER'"),
                    (str(tmp_path / "clash.py"), "'car-leg-stairs' is already the id of another task"),
                    (str(tmp_path / "missing.py"), "does not exist")]:

@@ -115,6 +115,10 @@ def check_args(p: argparse.ArgumentParser, args) -> list[tuple[str, list[str]]]:
     p.error(f"--variant names must differ, got {', '.join(twice)} more than once")
   if "best" in names:
     p.error("--variant name 'best' is taken: OUT/best/ holds the chosen scheduler")
+  for flag, seeds in (("--select-seeds", args.select_seeds), ("--report-seeds", args.report_seeds)):
+    again = sorted({s for s in seeds if seeds.count(s) > 1})
+    if again:  # evaluate.py would refuse them only after the trainings
+      p.error(f"{flag} must be distinct, got {seeds} ({again} given twice)")
   both = sorted(set(args.select_seeds) & set(args.report_seeds))
   if both:
     p.error(f"--select-seeds and --report-seeds must be disjoint (a checkpoint chosen on the seeds it is reported "

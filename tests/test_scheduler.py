@@ -586,6 +586,11 @@ def test_scheduler_cli_rejects_bad_input(tmp_path, capsys):
     evaluate_main(["--task", "car-leg-narrow", "--policy", str(tmp_path), "--scheduler-checkpoint", "-1", "--json", "e.json"])
   err = capsys.readouterr().err
   assert exit_.value.code == 2 and "--scheduler-checkpoint: must be an integer >= 0, got -1" in err, err
+  with pytest.raises(SystemExit) as exit_:  # results are filed by seed: a repeated one would merge two groups
+    evaluate_main(["--task", "car-leg-narrow", "--policy", str(tmp_path), "--mode", "heuristic", "--seeds", "0", "3", "0",
+                   "--json", str(tmp_path / "e.json")])
+  err = capsys.readouterr().err
+  assert exit_.value.code == 2 and "seeds must be distinct, got [0, 3, 0] ([0] given twice)" in err, err
   res = subprocess.run([sys.executable, os.path.join(ROOT, "train", "pipeline.py"), "--scheduler-init", "uniform",
                         "--scheduler-init-decisions", "3"],
                        capture_output=True, text=True, env=env, timeout=120)
@@ -1094,6 +1099,7 @@ def test_sweep_scheduler_rejects_bad_input(tmp_path, capsys):
                      (["--variant", "a='--small"], "--variant a: its flags \"'--small\" do not parse"),
                      (["--variant", "a=--learning-rate 0"], "--variant a: train/scheduler.py refuses its flags"),
                      (["--variant", "a=", "--report-seeds", "4", "5"], "must be disjoint"),
+                     (["--variant", "a=", "--report-seeds", "0", "1", "0"], "--report-seeds must be distinct, got [0, 1, 0]"),
                      (["--variant", "a=", "--primitives", str(tmp_path)], "is not a run directory with subtask_<i>/")]:
     with pytest.raises(SystemExit) as exit_:
       sw.main([*base, *flags])

@@ -30,6 +30,10 @@ def rollout(device, graph, steps=100, n=64):
 
 
 def main():
+  if not torch.cuda.is_available():
+    print("check_gpu.py: needs a CUDA device, and torch sees none here; the CPU tests are `bash scripts/test.sh`",
+          file=sys.stderr)
+    return 2
   res = {}
   g = rollout("cuda:0", True)
   e = rollout("cuda:0", False)
@@ -44,4 +48,4 @@ def main():
 
 
 if __name__ == "__main__":
-  main()
+  sys.exit(main())

@@ -77,9 +77,8 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   if episodes < 1:
     raise EvaluationError(f"episodes must be >= 1, got {episodes}")
   twice = sorted({s for s in seeds if list(seeds).count(s) > 1})
-  if twice or not len(seeds):  # results are filed by seed: a repeated one would merge two groups' episodes
-    raise EvaluationError(f"seeds must be distinct, got {list(seeds)} ({twice} given twice)" if twice
-                          else "seeds: give at least one")
+  if twice:  # results are filed by seed: a repeated one would merge two groups' episodes
+    raise EvaluationError(f"seeds must be distinct, got {list(seeds)} ({twice} given twice)")
   if lookahead is not None and mode != "heuristic":
     raise EvaluationError(f"lookahead {lookahead} is the heuristic's: it needs mode heuristic, got {mode!r}")
   if start_subtask is not None:

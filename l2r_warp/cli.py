@@ -108,6 +108,12 @@ def add_common(p: argparse.ArgumentParser, num_envs: int = 4096, max_iterations:
                       "--max-iterations)")
 
 
+def repeated(items) -> list:
+  """The items that occur more than once, sorted (for 'given twice' messages)."""
+  items = list(items)
+  return sorted({x for x in items if items.count(x) > 1})
+
+
 def require_checkpoints(p: argparse.ArgumentParser, dirs, where: str) -> None:
   """parser.error unless each of `dirs`, which --resume continues, holds a model_<it>.pt: before
   any env is built. `where` says how the flags made the directory."""

@@ -44,7 +44,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
   iteration of a longer training. `primitive_checkpoints` {subtask: it} (modes primitive and
   heuristic): those primitives' model_<it>.pt instead of their latest, e.g. {1: 0}, a warm-started
   clone as PPO's first iteration left it (a learned scheduler was trained over the latest ones)."""
-  from l2r_warp.cli import checkpoint_iterations
+  from l2r_warp.cli import checkpoint_iterations, repeated
   from l2r_warp.runner import WEIGHTS_ONLY, SchedulerRunner, _card, checkpoint_infos, latest_checkpoint
   from l2r_warp.scheduler import HeuristicScheduler, make_scheduler_env, primitive_index
 
@@ -76,7 +76,7 @@ def evaluate(task, policy_dir: str, mode: str = "hierarchy", subtask: int = 0, e
     raise EvaluationError(f"seconds must be > 0, got {seconds}")
   if episodes < 1:
     raise EvaluationError(f"episodes must be >= 1, got {episodes}")
-  twice = sorted({s for s in seeds if list(seeds).count(s) > 1})
+  twice = repeated(seeds)
   if twice:  # results are filed by seed: a repeated one would merge two groups' episodes
     raise EvaluationError(f"seeds must be distinct, got {list(seeds)} ({twice} given twice)")
   if lookahead is not None and mode != "heuristic":

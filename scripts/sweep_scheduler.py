@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_args(p: argparse.ArgumentParser, args) -> list[tuple[str, list[str]]]:
-  from l2r_warp.cli import resolve_task
+  from l2r_warp.cli import repeated, resolve_task
 
   resolve_task(p, args)
   if not args.variant:
@@ -110,13 +110,13 @@ def check_args(p: argparse.ArgumentParser, args) -> list[tuple[str, list[str]]]:
     except ValueError as err:
       p.error(str(err))
   names = [n for n, _ in variants]
-  twice = sorted({n for n in names if names.count(n) > 1})
+  twice = repeated(names)
   if twice:
     p.error(f"--variant names must differ, got {', '.join(twice)} more than once")
   if "best" in names:
     p.error("--variant name 'best' is taken: OUT/best/ holds the chosen scheduler")
   for flag, seeds in (("--select-seeds", args.select_seeds), ("--report-seeds", args.report_seeds)):
-    again = sorted({s for s in seeds if seeds.count(s) > 1})
+    again = repeated(seeds)
     if again:  # evaluate.py would refuse them only after the trainings
       p.error(f"{flag} must be distinct, got {seeds} ({again} given twice)")
   both = sorted(set(args.select_seeds) & set(args.report_seeds))
